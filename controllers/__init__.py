@@ -1,0 +1,1 @@
+"""Control laws, kinematics of the bending section, hysteresis compensation, tuning."""

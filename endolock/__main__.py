@@ -1,0 +1,5 @@
+import sys
+
+from endolock.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Pre-processing, target trackers, optical flow, pose-change estimators."""

@@ -1,0 +1,1 @@
+"""The virtual endoscope: plant, scene renderer, camera model and simulated drives."""

@@ -1,0 +1,57 @@
+"""Configuration of the virtual endoscope ([hil] in the deployment file)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from endolock.configschema import param, section
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Motors, tendons and bending section of the simulated scope."""
+
+    n_motors: int = param(4, "motors: 0 = up/down knob, 1 = left/right knob, 2 = insertion, 3 = roll", ge=2, le=4)
+    motor_tau_s: float = param(0.03, "first-order lag of each motor's position loop", gt=0, le=2)
+    motor_max_speed_rad_s: float = param(8.0, "speed limit of each motor", gt=0)
+    bend_per_motor: float = param(0.5, "tip bending angle per knob angle (pulley radius / tendon offset)", gt=0)
+    bend_limit_rad: float = param(1.4, "largest bending angle of the section (each axis)", gt=0, le=3.2)
+    bending_length_mm: float = param(30.0, "length of the bending section", gt=0)
+    insertion_mm_per_rad: float = param(5.0, "insertion per radian of the insertion motor", gt=0)
+    backlash_rad: float = param(0.0, "total dead-band width between each knob and its tendons, at the knob", ge=0)
+    seed: int = param(0, "seed of the plant's own randomness (encoder noise)")
+
+
+@dataclass(frozen=True)
+class CameraSimConfig:
+    """The simulated tip camera."""
+
+    width: int = param(640, "image width in px", ge=64, le=4096)
+    height: int = param(480, "image height in px", ge=48, le=4096)
+    fps: float = param(25.0, "frame rate", gt=0, le=1000)
+    focal_px: float = param(500.0, "focal length in px", gt=0)
+    latency_frames: float = param(2.0, "capture-to-delivery latency, in frame periods", ge=0, le=50)
+    noise_std: float = param(2.0, "sensor noise, standard deviation in grey levels", ge=0, le=64)
+    octagon: bool = param(True, "black octagonal border as on clinical scopes")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The textured board with its target, and how it moves."""
+
+    board_distance_mm: float = param(40.0, "distance from the straight tip to the board", gt=1)
+    target_radius_mm: float = param(3.0, "radius of the polyp-like target", gt=0)
+    target_offset_px: tuple[float, float] = param((110.0, -70.0), "where the target first appears, relative to the image centre")
+    motion: str = param("demo", "board motion profile", choices=("static", "demo", "step", "circle", "horizontal", "vertical"))
+    motion_amplitude_mm: float = param(4.0, "amplitude of the board motion", ge=0)
+    motion_period_s: float = param(4.0, "period of periodic board motion", gt=0)
+    seed: int = param(0, "seed of the texture and target appearance")
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    """The virtual endoscope used by `endolock demo` and the tests."""
+
+    plant: PlantConfig = section(PlantConfig)
+    camera: CameraSimConfig = section(CameraSimConfig)
+    scene: SceneConfig = section(SceneConfig)

@@ -1,0 +1,128 @@
+"""The virtual endoscope: plant + board scene + tip camera, as one lazily advanced world.
+
+The world's state is a function of time and of the commands received, so the loop may look
+at it as often or as rarely as it likes: every access first integrates the plant up to the
+clock's present. It serves frames through the frame-source interface (``camera()``) and
+takes setpoints as a ``SimulatedMotors`` world of the simulated driver backends.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from endolock.capture.base import FrameSource
+from endolock.clock import Clock
+from endolock.hil.config import HilConfig
+from endolock.hil.motion import PROFILES, BoardPose
+from endolock.hil.plant import Plant, tip_pose
+from endolock.hil.scene import BoardScene, octagon_mask, project, vignette
+from endolock.types import Frame
+
+
+class VirtualEndoscope:
+    def __init__(self, cfg: HilConfig, clock: Clock) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.t0_ns = clock.now_ns()
+        self.plant = Plant(cfg.plant, start_ns=self.t0_ns)
+        self.n_motors = cfg.plant.n_motors
+        cam = cfg.camera
+        self.K = np.array([[cam.focal_px, 0, cam.width / 2], [0, cam.focal_px, cam.height / 2], [0, 0, 1.0]])
+        sc = cfg.scene
+        d = sc.board_distance_mm
+        target_mm = (sc.target_offset_px[0] * d / cam.focal_px, sc.target_offset_px[1] * d / cam.focal_px)
+        self.scene = BoardScene(d, target_mm, sc.target_radius_mm, seed=sc.seed)
+        self.profile = PROFILES[sc.motion]
+        self._light = vignette(cam.width, cam.height)[..., None]
+        self._mask = octagon_mask(cam.width, cam.height) if cam.octagon else None
+        rng = np.random.default_rng(sc.seed + 1)
+        # A small bank of noise frames, picked by the frame number: deterministic and cheap.
+        self._noise = [
+            rng.normal(0, cam.noise_std, (cam.height, cam.width, 3)).astype(np.float32)
+            for _ in range(4 if cam.noise_std > 0 else 0)
+        ]
+
+    # -- SimulatedMotors ------------------------------------------------------------
+    def advance_to(self, t_ns: int) -> None:
+        self.plant.advance_to(t_ns)
+
+    def command(self, positions_rad: tuple[float, ...], t_ns: int) -> None:
+        self.plant.advance_to(t_ns)
+        self.plant.goal = list(positions_rad)
+
+    def motor_state(self, t_ns: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        self.plant.advance_to(t_ns)
+        return self.plant.encoder()
+
+    def set_torque(self, enabled: bool, t_ns: int) -> None:
+        self.plant.advance_to(t_ns)
+        self.plant.torque = enabled
+        self.plant.goal = list(self.plant.pos)
+
+    # -- ground truth ----------------------------------------------------------------
+    def board_pose(self, t_ns: int) -> BoardPose:
+        sc = self.cfg.scene
+        return self.profile((t_ns - self.t0_ns) / 1e9, sc.motion_amplitude_mm, sc.motion_period_s)
+
+    def camera_pose(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        self.plant.advance_to(t_ns)
+        return tip_pose(self.plant.state_at(t_ns), self.cfg.plant)
+
+    def target_px(self, t_ns: int) -> tuple[float, float]:
+        """Where the target's centre truly is in the image at ``t_ns``."""
+        R, c = self.camera_pose(t_ns)
+        return project(self.K, R, c, self.scene.target_world(self.board_pose(t_ns)))
+
+    def target_radius_px(self, t_ns: int) -> float:
+        R, c = self.camera_pose(t_ns)
+        p = self.scene.target_world(self.board_pose(t_ns))
+        depth = float((R.T @ (p - c))[2])
+        return self.cfg.scene.target_radius_mm * self.cfg.camera.focal_px / depth
+
+    def render(self, t_ns: int, seq: int = 0) -> np.ndarray:
+        cam = self.cfg.camera
+        R, c = self.camera_pose(t_ns)
+        img = self.scene.render(self.K, R, c, self.board_pose(t_ns), (cam.width, cam.height))
+        out = img.astype(np.float32) * self._light
+        if self._noise:
+            out += self._noise[seq % len(self._noise)]
+        out = np.clip(out, 0, 255).astype(np.uint8)
+        if self._mask is not None:
+            out[self._mask == 0] = 0
+        return out
+
+    def camera(self) -> VirtualCamera:
+        return VirtualCamera(self)
+
+
+class VirtualCamera(FrameSource):
+    """Frames on the camera's own schedule (k / fps), delivered ``latency_frames`` late.
+
+    ``read()`` returns the newest frame already delivered at the clock's present, or
+    ``None`` if it was returned before.
+    """
+
+    live = True
+
+    def __init__(self, scope: VirtualEndoscope) -> None:
+        super().__init__()
+        cam = scope.cfg.camera
+        self.scope = scope
+        self.name = "virtual"
+        self.width, self.height, self.fps = cam.width, cam.height, cam.fps
+        self.period_ns = round(1e9 / cam.fps)
+        self.latency_ns = round(cam.latency_frames * self.period_ns)
+        self._last_k = -1
+
+    def read(self) -> Frame | None:
+        now = self.scope.clock.now_ns()
+        k = (now - self.scope.t0_ns - self.latency_ns) // self.period_ns
+        if k < 0 or k == self._last_k:
+            return None
+        if self._last_k >= 0 and k > self._last_k + 1:
+            self.frames_skipped += k - self._last_k - 1
+        self._last_k = k
+        t_capture = self.scope.t0_ns + k * self.period_ns
+        self.scope.advance_to(now)
+        self.frames_read += 1
+        return Frame(self.scope.render(t_capture, k), t_capture, int(k), self.name)

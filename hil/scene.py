@@ -1,0 +1,125 @@
+"""A textured planar board with a polyp-like target, rendered through a pinhole camera
+by one homography warp per frame (exact ground truth: the target's pixel is a projection).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from endolock.hil.motion import BoardPose
+
+MM_PER_TEXEL = 0.1
+
+
+def mucosa_texture(size_px: int, rng: np.random.Generator) -> np.ndarray:
+    """Pinkish tissue: multi-scale noise plus dark vessel lines, BGR uint8."""
+    acc = np.zeros((size_px, size_px), np.float32)
+    for cell, weight in ((3, 0.35), (12, 0.35), (48, 0.2), (200, 0.1)):
+        n = max(2, size_px // cell)
+        coarse = rng.standard_normal((n, n)).astype(np.float32)
+        acc += weight * cv2.resize(coarse, (size_px, size_px), interpolation=cv2.INTER_CUBIC)
+    acc = (acc - acc.mean()) / (acc.std() + 1e-6)
+    base = np.array([110, 120, 190], np.float32)  # BGR
+    tex = base[None, None, :] + 28.0 * acc[..., None] * np.array([0.8, 0.9, 1.0], np.float32)
+    vessels = np.zeros((size_px, size_px), np.uint8)
+    for _ in range(size_px // 40):
+        pts = np.cumsum(rng.normal(0, 25, (12, 2)), axis=0) + rng.uniform(0, size_px, 2)
+        cv2.polylines(vessels, [pts.astype(np.int32)], False, 255, int(rng.integers(2, 6)), cv2.LINE_AA)
+    vessels = cv2.GaussianBlur(vessels, (0, 0), 1.5).astype(np.float32) / 255.0
+    tex *= (1.0 - 0.45 * vessels[..., None] * np.array([0.6, 0.8, 0.3], np.float32))
+    return np.clip(tex, 0, 255).astype(np.uint8)
+
+
+def draw_polyp(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float, rng: np.random.Generator) -> None:
+    """A raised, redder, textured dome with a darker rim: distinct from the background."""
+    h, w = tex.shape[:2]
+    cx, cy = centre_px
+    r = int(math.ceil(radius_px * 1.3))
+    x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
+    y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    d = np.hypot(xx - cx, yy - cy) / radius_px
+    inside = np.clip(1.2 - d, 0, 1)
+    inside = np.minimum(inside * 5, 1.0)  # soft edge over a fifth of the radius
+    dome = np.clip(1 - d**2, 0, 1)
+    speckle = cv2.resize(rng.standard_normal((max(2, r // 2), max(2, r // 2))).astype(np.float32),
+                         (x1 - x0, y1 - y0), interpolation=cv2.INTER_CUBIC)
+    colour = np.array([70, 80, 215], np.float32)[None, None, :] * (0.75 + 0.35 * dome[..., None])
+    colour += 22 * speckle[..., None]
+    rim = np.exp(-((d - 1.0) ** 2) / 0.01)[..., None] * np.array([-40, -40, -60], np.float32)
+    patch = tex[y0:y1, x0:x1].astype(np.float32)
+    blended = patch * (1 - inside[..., None]) + (colour * inside[..., None]) + rim
+    tex[y0:y1, x0:x1] = np.clip(blended, 0, 255).astype(np.uint8)
+
+
+class BoardScene:
+    """The board lies in the plane z = distance_mm of the world (= straight-tip camera)
+    frame, its centre on the optical axis when the board is at rest."""
+
+    def __init__(
+        self,
+        distance_mm: float,
+        target_mm: tuple[float, float],
+        target_radius_mm: float,
+        seed: int = 0,
+        size_mm: float = 200.0,
+    ) -> None:
+        rng = np.random.default_rng(seed)
+        self.distance_mm = distance_mm
+        self.target_mm = target_mm
+        self.target_radius_mm = target_radius_mm
+        self.size_px = int(size_mm / MM_PER_TEXEL)
+        self.texture = mucosa_texture(self.size_px, rng)
+        c = self.size_px / 2
+        draw_polyp(self.texture, (c + target_mm[0] / MM_PER_TEXEL, c + target_mm[1] / MM_PER_TEXEL),
+                   target_radius_mm / MM_PER_TEXEL, rng)
+        s = MM_PER_TEXEL
+        self._texel_to_board = np.array([[s, 0, -c * s], [0, s, -c * s], [0, 0, 1]], np.float64)
+
+    def board_to_world(self, pose: BoardPose) -> np.ndarray:
+        """3×3 matrix taking board (X, Y, 1) in mm to world points."""
+        ca, sa = math.cos(pose.angle_rad), math.sin(pose.angle_rad)
+        tx, ty = self.target_mm
+        rot_t = np.array([ca * tx - sa * ty, sa * tx + ca * ty, 0.0])
+        t = np.array([tx + pose.offset_mm[0], ty + pose.offset_mm[1], self.distance_mm + pose.dz_mm]) - rot_t
+        return np.array([[ca, -sa, t[0]], [sa, ca, t[1]], [0, 0, t[2]]])
+
+    def target_world(self, pose: BoardPose) -> np.ndarray:
+        return self.board_to_world(pose) @ np.array([*self.target_mm, 1.0])
+
+    def homography(self, K: np.ndarray, R_wc: np.ndarray, c_mm: np.ndarray, pose: BoardPose) -> np.ndarray:
+        """Texel → image pixel."""
+        M = self.board_to_world(pose)
+        M = M - np.outer(c_mm, [0, 0, 1])  # subtract the camera centre from the affine column
+        return K @ R_wc.T @ M @ self._texel_to_board
+
+    def render(self, K: np.ndarray, R_wc: np.ndarray, c_mm: np.ndarray, pose: BoardPose,
+               size: tuple[int, int]) -> np.ndarray:
+        H = self.homography(K, R_wc, c_mm, pose)
+        return cv2.warpPerspective(self.texture, H, size, flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=(20, 20, 30))
+
+
+def project(K: np.ndarray, R_wc: np.ndarray, c_mm: np.ndarray, p_world: np.ndarray) -> tuple[float, float]:
+    p = K @ (R_wc.T @ (p_world - c_mm))
+    return float(p[0] / p[2]), float(p[1] / p[2])
+
+
+def octagon_mask(width: int, height: int) -> np.ndarray:
+    """The effective image area of a clinical scope: an octagon with cut corners."""
+    cut = int(0.22 * min(width, height))
+    pts = np.array([[cut, 0], [width - cut, 0], [width, cut], [width, height - cut],
+                    [width - cut, height], [cut, height], [0, height - cut], [0, cut]], np.int32)
+    mask = np.zeros((height, width), np.uint8)
+    cv2.fillPoly(mask, [pts], 255)
+    return mask
+
+
+def vignette(width: int, height: int, strength: float = 0.35) -> np.ndarray:
+    """Light fall-off away from the centre (the light sits at the lens)."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = ((xx - width / 2) ** 2 + (yy - height / 2) ** 2) / (0.25 * (width**2 + height**2))
+    return (1.0 - strength * r2).astype(np.float32)
