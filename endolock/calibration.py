@@ -1,0 +1,100 @@
+"""Camera calibration files (OpenCV FileStorage YAML) and undistortion maps built once.
+
+Layout, as OpenCV's calibration sample writes it: ``camera_matrix`` (3×3),
+``distortion_coefficients`` (1×N: k1 k2 p1 p2 [k3 ...] for pinhole, k1..k4 for fisheye),
+``image_width``, ``image_height``, ``distortion_model`` = ``pinhole`` | ``fisheye``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from endolock.errors import CalibrationError
+
+MODELS = ("pinhole", "fisheye")
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    camera_matrix: np.ndarray
+    distortion: np.ndarray
+    width: int
+    height: int
+    model: str = "pinhole"
+
+    @property
+    def fx(self) -> float:
+        return float(self.camera_matrix[0, 0])
+
+    def check_size(self, width: int, height: int, what: str = "frames") -> None:
+        if (width, height) != (self.width, self.height):
+            raise CalibrationError(
+                f"calibration is for {self.width}x{self.height} but the {what} are {width}x{height}"
+            )
+
+    def undistort_maps(self, alpha: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(map1, map2, new_K) for ``cv2.remap``; build once, remap every frame."""
+        size = (self.width, self.height)
+        K, D = self.camera_matrix, self.distortion
+        if self.model == "fisheye":
+            D4 = D.reshape(-1)[:4].reshape(4, 1)
+            new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, D4, size, np.eye(3), balance=alpha)
+            m1, m2 = cv2.fisheye.initUndistortRectifyMap(K, D4, np.eye(3), new_k, size, cv2.CV_16SC2)
+        else:
+            new_k, _ = cv2.getOptimalNewCameraMatrix(K, D, size, alpha, size)
+            m1, m2 = cv2.initUndistortRectifyMap(K, D, None, new_k, size, cv2.CV_16SC2)
+        return m1, m2, new_k
+
+
+def load_calibration(path: str | Path) -> CameraCalibration:
+    p = Path(path)
+    if not p.is_file():
+        raise CalibrationError(f"{p}: no such calibration file")
+    try:
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        raise CalibrationError(f"{p}: not an OpenCV FileStorage YAML/XML file") from None
+    try:
+        if not fs.isOpened():
+            raise CalibrationError(f"{p}: not an OpenCV FileStorage YAML/XML file")
+        K = fs.getNode("camera_matrix").mat()
+        D = fs.getNode("distortion_coefficients").mat()
+        w_node, h_node = fs.getNode("image_width"), fs.getNode("image_height")
+        w = None if w_node.empty() else w_node.real()
+        h = None if h_node.empty() else h_node.real()
+        model_node = fs.getNode("distortion_model")
+        model = model_node.string() if not model_node.empty() else "pinhole"
+    finally:
+        fs.release()
+    if K is None or K.shape != (3, 3):
+        raise CalibrationError(f"{p}: camera_matrix: expected a 3x3 matrix")
+    if D is None or D.size not in (4, 5, 8, 12, 14):
+        raise CalibrationError(f"{p}: distortion_coefficients: expected 4, 5, 8, 12 or 14 values")
+    if w is None or h is None or int(w) <= 0 or int(h) <= 0:
+        raise CalibrationError(f"{p}: image_width / image_height: expected positive whole numbers")
+    if model not in MODELS:
+        raise CalibrationError(f"{p}: distortion_model = {model!r}: expected pinhole or fisheye")
+    if model == "fisheye" and D.size < 4:
+        raise CalibrationError(f"{p}: fisheye needs 4 distortion coefficients")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise CalibrationError(f"{p}: camera_matrix: focal lengths must be positive")
+    return CameraCalibration(K.astype(np.float64), D.reshape(1, -1).astype(np.float64), int(w), int(h), model)
+
+
+def save_calibration(path: str | Path, cal: CameraCalibration) -> None:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", int(cal.width))
+    fs.write("image_height", int(cal.height))
+    fs.write("camera_matrix", np.asarray(cal.camera_matrix, np.float64))
+    fs.write("distortion_coefficients", np.asarray(cal.distortion, np.float64).reshape(1, -1))
+    fs.write("distortion_model", cal.model)
+    fs.release()
+
+
+def pinhole(width: int, height: int, focal_px: float, distortion=(0.0, 0.0, 0.0, 0.0, 0.0)) -> CameraCalibration:
+    K = np.array([[focal_px, 0, width / 2], [0, focal_px, height / 2], [0, 0, 1.0]])
+    return CameraCalibration(K, np.asarray(distortion, np.float64).reshape(1, -1), width, height, "pinhole")
