@@ -17,3 +17,4 @@ class ControllerConfig:
     ki: float = param(0.3, "integral gain, per second", ge=0)
     kd: float = param(0.0, "derivative gain, seconds", ge=0)
     max_rate_rad_s: float = param(1.0, "largest tip bending rate the controller may ask for", gt=0)
+    bend_per_motor: float = param(0.5, "tip bending angle per knob angle of the scope (pulley radius / tendon offset)", gt=0)

@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from endolock.clock import Clock, MonotonicClock
 from endolock.drivers.base import Driver, register_backend
+
+from endolock.clock import Clock, MonotonicClock
 from endolock.errors import DriverError
 from endolock.types import DriveFault, MotorSetpoints, MotorState
 

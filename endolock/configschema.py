@@ -112,9 +112,8 @@ def _scalar(tp: Any, value: Any, meta: Any, *, source: str, key: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: {key} = {value!r}: expected a number, got {_kind(value)}")
         value = float(value)
-    elif tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{source}: {key} = {value!r}: expected a string, got {_kind(value)}")
+    elif tp is str and not isinstance(value, str):
+        raise ConfigError(f"{source}: {key} = {value!r}: expected a string, got {_kind(value)}")
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(

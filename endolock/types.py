@@ -7,7 +7,7 @@ Units sit in the field names. Timestamps are ``time.monotonic_ns()`` integers en
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -22,7 +22,7 @@ class Frame:
     source: str = ""
 
 
-class TrackStatus(str, Enum):
+class TrackStatus(StrEnum):
     """Per-frame verdict of a target tracker (the CSV writes the value)."""
 
     TRACKING = "tracking"  # measured this frame; the position is fresh
@@ -80,7 +80,7 @@ class MotorSetpoints:
     velocities_rad_s: tuple[float, ...] | None = None  # feed-forward where the backend can use it
 
 
-class DriveFault(str, Enum):
+class DriveFault(StrEnum):
     NONE = "none"
     COMMUNICATION = "communication"  # timeouts, corrupt replies, vanished port
     DRIVE = "drive"  # the drive reports an error of its own (overload, EMCY, ...)

@@ -9,13 +9,13 @@ takes setpoints as a ``SimulatedMotors`` world of the simulated driver backends.
 from __future__ import annotations
 
 import numpy as np
-
-from endolock.capture.base import FrameSource
-from endolock.clock import Clock
 from endolock.hil.config import HilConfig
 from endolock.hil.motion import PROFILES, BoardPose
 from endolock.hil.plant import Plant, tip_pose
 from endolock.hil.scene import BoardScene, octagon_mask, project, vignette
+
+from endolock.capture.base import FrameSource
+from endolock.clock import Clock
 from endolock.types import Frame
 
 

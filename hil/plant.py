@@ -9,7 +9,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
 from endolock.hil.config import PlantConfig
 
 SUBSTEP_NS = 1_000_000

@@ -8,7 +8,6 @@ import math
 
 import cv2
 import numpy as np
-
 from endolock.hil.motion import BoardPose
 
 MM_PER_TEXEL = 0.1

@@ -1,0 +1,1 @@
+"""Timing spans, metrics and recording."""
