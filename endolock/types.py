@@ -42,6 +42,8 @@ class TargetObservation:
     n_vectors: int = 0  # feature correspondences that supported this estimate
     status: TrackStatus = TrackStatus.TRACKING
     t_capture_ns: int = 0  # capture time of the frame this observation describes
+    vx_px_s: float = 0.0  # image velocity of the target (trackers with a motion model fill it)
+    vy_px_s: float = 0.0
 
     @property
     def usable(self) -> bool:
