@@ -1,0 +1,94 @@
+import numpy as np
+import pytest
+
+from endolock.controllers.hysteresis import (
+    BacklashInverse,
+    SmoothBacklashInverse,
+    backlash_step,
+    identify_backlash,
+    make_compensator,
+    sweep_profile,
+)
+from endolock.hil.plant import backlash as plant_backlash
+
+HALF = 0.0175  # 2° total play
+
+
+def _through_plant(commands, half=HALF):
+    """The simulated scope's own backlash element (hil.plant), not ours."""
+    y, out = 0.0, []
+    for u in commands:
+        y = plant_backlash(y, u, half)
+        out.append(y)
+    return np.asarray(out)
+
+
+def _wanted():
+    t = np.linspace(0, 4, 400)
+    return 0.2 * np.sin(2 * np.pi * t) + 0.05 * np.sin(7 * t)
+
+
+def test_backlash_inverse_cancels_the_simulated_backlash():
+    wanted = _wanted()
+    inv = BacklashInverse((HALF,))
+    compensated = _through_plant([inv((w,))[0] for w in wanted])
+    raw = _through_plant(wanted)
+    assert np.max(np.abs(compensated - wanted)) < 1e-12
+    assert np.max(np.abs(raw - wanted)) > 0.9 * HALF  # without it, the play shows in full
+
+
+def test_smooth_inverse_cancels_except_within_the_transition():
+    wanted = _wanted()
+    inv = SmoothBacklashInverse((HALF,), transition=0.005)
+    compensated = _through_plant([inv((w,))[0] for w in wanted])
+    err = np.abs(compensated - wanted)
+    assert np.median(err) < 1e-9
+    assert np.max(err) < HALF  # never the whole play
+    # a reversal smaller than the transition does not throw the knob across the play
+    def dither_jump(comp):
+        comp((0.05,))
+        up = comp((0.051,))[0]
+        return abs(comp((0.0505,))[0] - up)
+
+    hard_jump = dither_jump(BacklashInverse((HALF,)))
+    smooth_jump = dither_jump(SmoothBacklashInverse((HALF,), transition=0.01))
+    assert hard_jump > 2 * HALF
+    assert smooth_jump < 0.1 * hard_jump
+
+
+def test_inverse_reset_keeps_a_consistent_estimate():
+    inv = BacklashInverse((HALF,))
+    inv((0.1,))
+    y = inv.y[0]
+    inv.reset((inv.u[0],))  # the motors are where we left them
+    assert inv.y[0] == y
+    inv.reset((y - 0.5,))  # something dragged the knob far down: the tendon follows
+    assert inv.y[0] == pytest.approx(y - 0.5 + HALF)
+
+
+def test_make_compensator_off_passes_through():
+    comp = make_compensator("off", (HALF, HALF), 0.01)
+    assert comp((0.3, -0.2)) == (0.3, -0.2)
+    with pytest.raises(ValueError):
+        make_compensator("magic", (HALF,), 0.01)
+
+
+@pytest.mark.parametrize("width,gain,noise", [(0.035, 0.5, 0.0), (0.1, 0.5, 2e-4), (0.0, 1.0, 0.0)])
+def test_identify_backlash_from_a_sweep(width, gain, noise):
+    rng = np.random.default_rng(1)
+    u = sweep_profile(0.3, cycles=2)
+    y = gain * _through_plant(u, width / 2) + 0.01 + rng.normal(0, noise, u.size)
+    est = identify_backlash(u, y)
+    assert est.width == pytest.approx(width, abs=0.003)
+    assert est.gain == pytest.approx(gain, rel=0.02)
+
+
+def test_identify_refuses_a_sweep_inside_the_play():
+    u = sweep_profile(0.01)
+    with pytest.raises(ValueError):
+        identify_backlash(u, _through_plant(u, 0.05) * 0 + 0.3)
+
+
+def test_backlash_step_matches_the_plant_element():
+    for y, u in [(0.0, 0.1), (0.0, -0.1), (0.0, 0.01), (0.05, 0.0)]:
+        assert backlash_step(y, u, HALF) == plant_backlash(y, u, HALF)
