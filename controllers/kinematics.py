@@ -235,6 +235,43 @@ class ScopeKinematics:
         return J
 
 
+def image_jacobian_2x2(x: float, y: float, a: float, b: float, length_mm: float,
+                       depth_mm: float) -> tuple[float, float, float, float]:
+    """``L(x, y, Z) · body_jacobian(a, b)`` in plain floats (the servo's hot path, ~5 µs):
+    normalised image velocity of the point (x, y) per bend-vector rate, row-major 2×2.
+    Equal to ``interaction_matrix(x, y, Z) @ Section(L).body_jacobian((a, b))``."""
+    t2 = a * a + b * b
+    t = math.sqrt(t2)
+    c1, c2, c3, g1, g2 = _c1(t), _c2(t), _c3(t), _g1(t), _g2(t)
+    # R = I + c2·K + c1·K², K = [w]× for w = (a, b, 0)
+    r00, r01, r02 = 1 + c1 * (a * a - t2), c1 * a * b, c2 * b
+    r10, r11, r12 = r01, 1 + c1 * (b * b - t2), -c2 * a
+    r20, r21, r22 = -c2 * b, c2 * a, 1 - c1 * t2
+    # ∂p/∂(a, b)
+    L = length_mm
+    p00, p01 = L * g1 * a * b, L * (c1 + g1 * b * b)
+    p10, p11 = -L * (c1 + g1 * a * a), -L * g1 * a * b
+    p20, p21 = L * g2 * a, L * g2 * b
+    # body linear velocity Rᵀ·∂p
+    v00 = r00 * p00 + r10 * p10 + r20 * p20
+    v01 = r00 * p01 + r10 * p11 + r20 * p21
+    v10 = r01 * p00 + r11 * p10 + r21 * p20
+    v11 = r01 * p01 + r11 * p11 + r21 * p21
+    v20 = r02 * p00 + r12 * p10 + r22 * p20
+    v21 = r02 * p01 + r12 * p11 + r22 * p21
+    # body angular velocity: the first two columns of J_r = I − c1·K + c3·K²
+    w00, w01 = 1 + c3 * (a * a - t2), c3 * a * b
+    w10, w11 = w01, 1 + c3 * (b * b - t2)
+    w20, w21 = c1 * b, -c1 * a
+    iz = 1.0 / depth_mm
+    l0 = (-iz, 0.0, x * iz, x * y, -(1 + x * x), y)
+    l1 = (0.0, -iz, y * iz, 1 + y * y, -x * y, -x)
+    col0 = (v00, v10, v20, w00, w10, w20)
+    col1 = (v01, v11, v21, w01, w11, w21)
+    return (sum(p * q for p, q in zip(l0, col0)), sum(p * q for p, q in zip(l0, col1)),
+            sum(p * q for p, q in zip(l1, col0)), sum(p * q for p, q in zip(l1, col1)))
+
+
 def interaction_matrix(x: float, y: float, depth_mm: float) -> np.ndarray:
     """ViSP's interaction matrix of an image point (normalised coordinates) for the
     camera twist (v, ω) in the camera frame: ṡ = L·(v, ω)."""

@@ -82,7 +82,7 @@ class LockSystem:
             if fresh is not None:
                 obs_dt = dt_s if self._last_obs_ns is None else max(1e-6, (t_ns - self._last_obs_ns) / 1e9)
                 self._last_obs_ns = t_ns
-                demand = self.chain.control(fresh, obs_dt)
+                demand = self.chain.control(fresh, obs_dt, t_ns)
                 wanted = self.chain.kinematics(demand, obs_dt)
             else:
                 wanted = None

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-
 from endolock.controllers.hysteresis import (
     BacklashInverse,
     SmoothBacklashInverse,

@@ -1,7 +1,5 @@
-import math
 
 import pytest
-
 from endolock.controllers.pid import PID
 
 
