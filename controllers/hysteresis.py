@@ -56,12 +56,16 @@ class BacklashInverse:
         for i in range(len(self.half_width)):
             self.y[i] = self.u[i] = float(knob_positions[i])
 
+    #: wanted changes smaller than this (rad) count as standing still: rounding noise must
+    #: not throw the knob across the play
+    resolution = 1e-7
+
     def command(self, wanted, axis: int) -> float:
         h = self.half_width[axis]
         y = self.y[axis]
-        if wanted > y:
+        if wanted > y + self.resolution:
             u = wanted + h
-        elif wanted < y:
+        elif wanted < y - self.resolution:
             u = wanted - h
         else:
             u = self.u[axis]

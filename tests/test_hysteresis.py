@@ -91,3 +91,16 @@ def test_identify_refuses_a_sweep_inside_the_play():
 def test_backlash_step_matches_the_plant_element():
     for y, u in [(0.0, 0.1), (0.0, -0.1), (0.0, 0.01), (0.05, 0.0)]:
         assert backlash_step(y, u, HALF) == plant_backlash(y, u, HALF)
+
+
+def test_identification_in_the_simulated_plant():
+    import dataclasses
+
+    from endolock.controllers.identify import identify_sim_backlash
+    from endolock.hil.config import PlantConfig
+
+    for width in (0.0349, 0.12):
+        cfg = dataclasses.replace(PlantConfig(), backlash_rad=width)
+        est = identify_sim_backlash(cfg, axis=1, noise_rad=1e-4)
+        assert est.width == pytest.approx(width, abs=0.004)
+        assert est.gain == pytest.approx(cfg.bend_per_motor, rel=0.02)

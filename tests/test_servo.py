@@ -1,0 +1,163 @@
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from endolock.controllers.chain import IBVSChain, make_controller
+from endolock.controllers.config import ControllerConfig
+from endolock.controllers.kinematics import (
+    ScopeKinematics,
+    Section,
+    image_jacobian_2x2,
+    interaction_matrix,
+)
+from endolock.controllers.servo import TipModel, VisualServo, adaptive_gain
+
+from endolock.types import MotorState, TargetObservation
+
+KIN = ScopeKinematics()
+F, C = 500.0, (320.0, 240.0)
+RNG = np.random.default_rng(7)
+
+
+def _servo(**kw):
+    return VisualServo(KIN, F, C, **kw)
+
+
+def _model(v=(0.0, 0.0), t_ns=0):
+    m = TipModel(0.03)
+    m.reset(v, t_ns)
+    return m
+
+
+def test_fast_image_jacobian_equals_the_matrix_product():
+    for _ in range(100):
+        x, y = RNG.uniform(-0.6, 0.6, 2)
+        a, b = RNG.uniform(-1.2, 1.2, 2) * (1e-7 if _ % 10 == 0 else 1)
+        fast = np.array(image_jacobian_2x2(x, y, a, b, 30.0, 40.0)).reshape(2, 2)
+        slow = interaction_matrix(x, y, 40.0) @ Section(30.0).body_jacobian((a, b))
+        assert np.allclose(fast, slow, atol=1e-12)
+
+
+def test_adaptive_gain_has_vispss_shape():
+    l0, linf, slope = 8.0, 2.0, 30.0
+    assert adaptive_gain(0.0, l0, linf, slope) == pytest.approx(l0)
+    assert adaptive_gain(10.0, l0, linf, slope) == pytest.approx(linf)
+    h = 1e-6
+    assert (adaptive_gain(h, l0, linf, slope) - l0) / h == pytest.approx(-slope, rel=1e-4)
+    assert adaptive_gain(0.3, 5.0, 5.0, slope) == 5.0  # λ0 = λ∞: constant
+
+
+def test_rate_turns_towards_the_target_and_reduces_the_error():
+    servo = _servo(max_image_motion_px_per_frame=1e9, max_rate_rad_s=1e9)
+    m = _model()
+    for dx, dy in [(50, 0), (0, 50), (-30, 20)]:
+        w = servo.rate(TargetObservation(C[0] + dx, C[1] + dy, 10), C, m, 0, 0.04)
+        J = np.array(servo.image_jacobian(((dx) / F, dy / F), m.v)).reshape(2, 2)
+        sdot = J @ np.array(w)
+        # ė = −λ·e exactly (no ceiling active)
+        assert sdot * F == pytest.approx([-5.0 * dx, -5.0 * dy], rel=1e-6, abs=1e-6)
+    w = servo.rate(TargetObservation(C[0] + 50, C[1], 10), C, m, 0, 0.04)
+    assert w[1] > 0 and abs(w[0]) < 1e-9  # target to the right: bend about +y (view turns right)
+    w = servo.rate(TargetObservation(C[0], C[1] + 50, 10), C, m, 0, 0.04)
+    assert w[0] < 0  # target below: bend about −x
+
+
+@pytest.mark.parametrize("ceiling", [5.0, 30.0])
+def test_servo_never_exceeds_the_speed_ceiling(ceiling):
+    servo = _servo(lambda_0=50.0, lambda_inf=50.0, max_image_motion_px_per_frame=ceiling, max_rate_rad_s=1.5)
+    limited = 0
+    for _ in range(300):
+        v = tuple(RNG.uniform(-1.0, 1.0, 2))
+        m = _model(v)
+        x, y = RNG.uniform(0, 640), RNG.uniform(0, 480)
+        dt = RNG.uniform(0.02, 0.08)
+        w = servo.rate(TargetObservation(x, y, 10), C, m, 0, dt)
+        J = np.array(servo.image_jacobian(((x - C[0]) / F, (y - C[1]) / F), v)).reshape(2, 2)
+        px_per_frame = float(np.linalg.norm(J @ np.array(w))) * F * dt
+        assert px_per_frame <= ceiling * (1 + 1e-9)
+        assert math.hypot(*w) <= 1.5 * (1 + 1e-9)
+        limited += servo.last_limited
+    assert limited > 100  # the ceiling was really exercised
+
+
+def test_dead_zone():
+    servo = _servo(dead_zone_px=0.5)
+    assert servo.rate(TargetObservation(C[0] + 0.3, C[1] - 0.2, 10), C, _model(), 0, 0.04) == (0.0, 0.0)
+    assert servo.rate(TargetObservation(C[0] + 0.6, C[1], 10), C, _model(), 0, 0.04) != (0.0, 0.0)
+
+
+def test_smith_predictor_counts_the_motion_since_capture():
+    servo = _servo()
+    m = _model((0.0, 0.0), 0)
+    # the tip turned right by 0.1 rad after the frame was captured: the target (seen 40 px
+    # right of centre) is by now to the left, so the law must turn back
+    m.command((0.0, 0.1))
+    m.advance(400_000_000)
+    obs = TargetObservation(C[0] + 40, C[1], 10, t_capture_ns=1)
+    w = servo.rate(obs, C, m, 400_000_000, 0.04)
+    assert w[1] < 0
+    assert servo.last_error_px[0] < -20
+    plain = _servo(latency="none").rate(obs, C, m, 400_000_000, 0.04)
+    assert plain[1] > 0
+
+
+def test_tip_model_history_lookup():
+    m = _model()
+    m.command((1.0, -1.0))
+    for k in range(1, 11):
+        m.advance(k * 40_000_000)
+    a = math.exp(-0.04 / 0.03)
+    assert m.at(40_000_000)[0] == pytest.approx(1 - a)
+    assert m.at(20_000_000)[0] == pytest.approx((1 - a) / 2)
+    assert m.v[0] == pytest.approx(1 - a**10)
+
+
+def _chain(**kw):
+    cfg = dataclasses.replace(ControllerConfig(), **kw)
+    ch = make_controller(cfg, F, C)
+    ch.reset(MotorState((0.0,) * 4, (0.0,) * 4, t_ns=1))
+    ch.lock(TargetObservation(400, 200, 10))
+    return ch
+
+
+def test_jog_blending_rule():
+    ch = _chain(jog_override_rad_s=0.5)
+    obs = TargetObservation(C[0] + 50, C[1], 10, t_capture_ns=1)
+    lock_only = ch.control(obs, 0.04, 40_000_000).bend_rate_rad_s
+    ch = _chain(jog_override_rad_s=0.5)
+    ch.jog((0.25, 0.0), insertion_rate_mm_s=2.0, roll_rate_rad_s=0.1)
+    d = ch.control(obs, 0.04, 40_000_000)
+    assert d.bend_rate_rad_s[0] == pytest.approx(0.25 + 0.5 * lock_only[0])
+    assert d.bend_rate_rad_s[1] == pytest.approx(0.5 * lock_only[1])
+    assert d.insertion_rate_mm_s == 2.0 and d.roll_rate_rad_s == 0.1
+    ch.jog((0.0, 1.0))
+    assert ch.control(obs, 0.04, 80_000_000).bend_rate_rad_s == (0.0, 1.0)  # full authority
+    sp = ch.kinematics(d, 0.04)
+    assert sp.positions_rad[2] == pytest.approx(2.0 / KIN.insertion_mm_per_rad * 0.04)
+    assert sp.positions_rad[3] == pytest.approx(0.1 * 0.04)
+
+
+def test_hold_mode_reanchors_after_a_jog():
+    ch = _chain(mode="hold")
+    assert ch.goal_px == (400, 200)
+    ch.jog((0.0, 0.3))
+    ch.control(TargetObservation(390, 200, 10, t_capture_ns=40_000_000), 0.04, 40_000_000)
+    ch.jog((0.0, 0.0))
+    ch.control(TargetObservation(380, 200, 10, t_capture_ns=40_000_000), 0.04, 80_000_000)
+    assert ch.goal_px == (400, 200)  # that frame was captured while still jogging
+    ch.control(TargetObservation(370, 205, 10, t_capture_ns=80_000_000), 0.04, 120_000_000)
+    assert ch.goal_px == (370, 205)
+
+
+def test_kinematics_keeps_the_workspace_and_compensates_backlash():
+    ch = _chain(backlash_compensation="hard", backlash_rad=(0.04, 0.04))
+    assert isinstance(ch, IBVSChain)
+    from endolock.types import TipDemand
+
+    sp = None
+    for _ in range(200):
+        sp = ch.kinematics(TipDemand((2.0, 2.0)), 0.04)
+    assert math.hypot(*ch.bend) == pytest.approx(KIN.bend_limit_rad)
+    # the knob leads the wanted position by half the play while moving up
+    assert sp.positions_rad[0] == pytest.approx(ch.bend[0] / KIN.bend_per_motor + 0.02)

@@ -1,0 +1,57 @@
+"""The floors of issue 5 on the virtual endoscope (4 frames latency, 2° backlash per knob,
+from the embedded sim.toml), on the simulated clock."""
+
+import math
+
+import numpy as np
+import pytest
+from endolock.controllers.tuning import model_from_config
+from endolock.hil.step_response import run_step, step_metrics
+
+from endolock.config import default_config
+
+CFG = default_config()
+
+
+def test_the_default_scope_has_latency_and_backlash():
+    assert CFG.hil.camera.latency_frames == 4 and CFG.hil.camera.fps == 25
+    assert CFG.hil.plant.backlash_rad == pytest.approx(math.radians(2), rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def steps():
+    return {
+        "comp": run_step(CFG, 100.0, reversal_px=20.0),
+        "off": run_step(CFG, 100.0, reversal_px=20.0, backlash_compensation="off"),
+    }
+
+
+def test_step_settles_within_the_floor(steps):
+    m = steps["comp"].metrics
+    assert steps["comp"].step_px == pytest.approx(100.0, abs=2.0)
+    assert m["overshoot_pct"] <= 5.0
+    assert m["settling_s"] <= 1.0
+    assert m["final_error_px"] <= 3.0
+
+
+def test_without_compensation_the_step_is_worse(steps):
+    on, off = steps["comp"].metrics, steps["off"].metrics
+    assert off["settling_s"] > on["settling_s"] * 1.04
+    assert off["iae_px_s"] > on["iae_px_s"] * 1.04
+
+
+def test_measured_step_agrees_with_python_control():
+    measured = run_step(CFG, 100.0).metrics
+    predicted = model_from_config(CFG).step_metrics(seconds=2.0, step=100.0, band=3.0)
+    assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
+    assert measured["settling_s"] == pytest.approx(predicted["settling_s"], rel=0.10)
+
+
+def test_step_metrics_on_a_known_response():
+    t = np.arange(0, 2, 0.001)
+    e = 100 * np.exp(-t / 0.1) * np.cos(2 * np.pi * t)  # damped, overshoots below zero
+    m = step_metrics(t, e, 100.0, 3.0)
+    assert m["overshoot_pct"] == pytest.approx(-e.min())  # % of a 100 px step
+    assert 0.1 < m["overshoot_pct"] < 10
+    last_out = t[np.flatnonzero(np.abs(e) > 3.0)[-1] + 1]
+    assert m["settling_s"] == pytest.approx(last_out)
