@@ -33,6 +33,9 @@ def run(args) -> int:
     from endolock.service import build
 
     cfg = load_config(args.config)
+    from endolock.controllers.tuning import check_deployment
+
+    check_deployment(cfg)  # an unstable loop or limits beyond the kinematics: exit 2, one line
     pick = None
     if args.target:
         target = parse_target(args.target)
