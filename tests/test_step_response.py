@@ -55,3 +55,11 @@ def test_step_metrics_on_a_known_response():
     assert 0.1 < m["overshoot_pct"] < 10
     last_out = t[np.flatnonzero(np.abs(e) > 3.0)[-1] + 1]
     assert m["settling_s"] == pytest.approx(last_out)
+
+
+def test_demo_still_converges_with_latency_and_backlash():
+    from endolock.demo import run_demo
+
+    s = run_demo(CFG)
+    assert s["initial_lock_error_px"] > 100
+    assert s["final_lock_error_px"] <= 5.0
