@@ -161,3 +161,18 @@ def test_kinematics_keeps_the_workspace_and_compensates_backlash():
     assert math.hypot(*ch.bend) == pytest.approx(KIN.bend_limit_rad)
     # the knob leads the wanted position by half the play while moving up
     assert sp.positions_rad[0] == pytest.approx(ch.bend[0] / KIN.bend_per_motor + 0.02)
+
+
+def test_tracker_velocity_extrapolates_over_the_latency():
+    obs = TargetObservation(C[0] + 10, C[1], 10, t_capture_ns=1, vx_px_s=100.0)
+    now = 1 + 160_000_000
+    tracker = _servo(latency="tracker", max_image_motion_px_per_frame=1e9)
+    tracker.rate(obs, C, _model(), now, 0.04)
+    assert tracker.last_error_px[0] == pytest.approx(10 + 100 * 0.16, rel=1e-6)
+    # with the Smith predictor and a still tip, all apparent motion is the target's own:
+    # same prediction, plus feed-forward (a faster turn than for the error alone)
+    smith = _servo(latency="smith", max_image_motion_px_per_frame=1e9)
+    w_ff = smith.rate(obs, C, _model(), now, 0.04)
+    assert smith.last_error_px[0] == pytest.approx(26.0, rel=1e-6)
+    w_plain = smith.rate(dataclasses.replace(obs, x_px=C[0] + 26, vx_px_s=0.0), C, _model(), now, 0.04)
+    assert w_ff[1] > w_plain[1] > 0
