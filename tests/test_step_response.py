@@ -63,3 +63,12 @@ def test_demo_still_converges_with_latency_and_backlash():
     s = run_demo(CFG)
     assert s["initial_lock_error_px"] > 100
     assert s["final_lock_error_px"] <= 5.0
+
+
+def test_the_tip_never_moves_the_image_faster_than_the_ceiling():
+    # a gain that would ask for far more than the ceiling on a 100 px error
+    r = run_step(CFG, 100.0, seconds_after=1.0, lambda_0=20.0, lambda_inf=20.0)
+    per_frame = round(1000 / CFG.hil.camera.fps)  # 1 ms samples
+    moved = np.abs(r.along_px[per_frame:] - r.along_px[:-per_frame])
+    ceiling = CFG.controller.max_image_motion_px_per_frame
+    assert ceiling * 0.8 < moved.max() <= ceiling * 1.02

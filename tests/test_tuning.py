@@ -63,3 +63,28 @@ def test_limits_outside_the_kinematic_range_are_refused():
     geo = dataclasses.replace(CFG.controller.geometry, bend_limit_rad=2.0)
     with pytest.raises(ConfigError, match="bend_limit_rad"):
         check_deployment(_with(geometry=geo))
+
+
+def test_tune_cli_prints_margins_and_a_proposal(capsys, tmp_path):
+    from endolock.cli import main
+
+    out_json = tmp_path / "tune.json"
+    assert main(["tune", "--json", str(out_json)]) == 0
+    text = capsys.readouterr().out
+    assert "gain margin" in text and "phase margin" in text and "lambda_0 = lambda_inf = 5" in text
+    import json
+
+    figs = json.loads(out_json.read_text())
+    assert figs["proposed"]["overshoot_pct"] <= 5.0
+
+
+def test_run_cli_refuses_an_unstable_loop_with_one_line(capsys, tmp_path):
+    from endolock.cli import main
+    from endolock.config import default_config_text
+
+    bad = tmp_path / "bad.toml"
+    text = default_config_text().replace('latency_compensation = "smith"', 'latency_compensation = "none"')
+    bad.write_text(text)
+    assert main(["run", "--config", str(bad), "--seconds", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "margin" in err
