@@ -47,6 +47,17 @@ def test_measured_step_agrees_with_python_control():
     assert measured["settling_s"] == pytest.approx(predicted["settling_s"], rel=0.10)
 
 
+@pytest.mark.parametrize("overrides", [{"kind": "pid"}, {"latency_compensation": "none"}])
+def test_the_model_also_predicts_an_overshooting_loop(overrides):
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, controller=dataclasses.replace(CFG.controller, **overrides))
+    measured = run_step(cfg, 100.0, seconds_after=1.5).metrics
+    predicted = model_from_config(cfg).step_metrics(seconds=1.5, step=100.0, band=3.0)
+    assert predicted["overshoot_pct"] > 10.0
+    assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
+
+
 def test_step_metrics_on_a_known_response():
     t = np.arange(0, 2, 0.001)
     e = 100 * np.exp(-t / 0.1) * np.cos(2 * np.pi * t)  # damped, overshoots below zero

@@ -53,7 +53,8 @@ def run(args) -> int:
     print(f"               {args.step_px:g} px step: overshoot {sm['overshoot_pct']:.2f} %, rise {_fmt(sm['rise_s'], ' s')}, "
           f"settling (±{args.band_px:g} px) {_fmt(sm['settling_s'], ' s')}")
     try:
-        lam, best = propose_gain(dataclasses.replace(model, kind="ibvs", smith=c.latency_compensation == "smith" or c.kind == "pid"),
+        ibvs = dataclasses.replace(cfg, controller=dataclasses.replace(c, kind="ibvs", latency_compensation="smith"))
+        lam, best = propose_gain(model_from_config(ibvs),
                                  max_overshoot_pct=args.max_overshoot, min_gm_db=c.min_gain_margin_db,
                                  min_pm_deg=c.min_phase_margin_deg, step=args.step_px, band=args.band_px)
         out["proposed"] = {"lambda_0": lam, "lambda_inf": lam, **best}
