@@ -7,7 +7,8 @@ Interface (``LockSystem`` calls these):
 - ``lock(obs)`` — the operator locked a target;
 - ``control(obs, dt_s, now_ns=None) -> TipDemand`` — one fresh observation;
 - ``kinematics(demand, dt_s) -> MotorSetpoints``;
-- ``jog(bend_rate_rad_s, insertion_rate_mm_s, roll_rate_rad_s)`` — the operator's jog.
+- ``jog(bend_rate_rad_s, insertion_rate_mm_s, roll_rate_rad_s)`` — the operator's jog;
+- ``applied(setpoints)`` (optional) — the setpoints the safety filter really sent.
 
 Teleoperation blending rule (``IBVSChain``): insertion and roll jogs always pass through
 (the lock keeps the target while the operator advances or rolls). A bend jog ``j`` blends
@@ -117,6 +118,18 @@ class IBVSChain(_ChainBase):
         self._goals[0], self._goals[1] = knobs
         self._jog_other_axes(demand, dt_s)
         return MotorSetpoints(tuple(self._goals), demand.t_ns)
+
+
+    def applied(self, setpoints: MotorSetpoints) -> None:
+        """What the safety filter really sent. If it clipped the knob goals, the commanded
+        bend (and the Smith predictor's model) follow what was sent, not what was asked."""
+        got = setpoints.positions_rad
+        if all(abs(g - w) <= 1e-12 for g, w in zip(got, self._goals)):
+            return
+        tendon = self.compensator.override(got[:2])
+        self.bend = self.kin.bend(tendon)
+        self.model.command(self.bend)
+        self._goals = list(got)
 
 
 class PixelPIDChain(_ChainBase):

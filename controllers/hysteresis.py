@@ -41,6 +41,7 @@ class BacklashInverse:
         n = len(self.half_width)
         self.y = [0.0] * n  # estimate of the tendon-side position (knob units)
         self.u = [0.0] * n  # last knob command
+        self._y_before = [0.0] * n  # the estimate before the last command
 
     def reset(self, knob_positions) -> None:
         """Start from measured knob positions. The tendon-side estimate is kept where it is
@@ -60,9 +61,18 @@ class BacklashInverse:
     #: not throw the knob across the play
     resolution = 1e-7
 
+    def override(self, knob_positions) -> tuple[float, ...]:
+        """The last command was changed downstream (a safety limit clipped it): redo the
+        estimate with the knob goals actually sent; returns the tendon-side estimate."""
+        for i, h in enumerate(self.half_width):
+            self.u[i] = float(knob_positions[i])
+            self.y[i] = backlash_step(self._y_before[i], self.u[i], h)
+        return tuple(self.y)
+
     def command(self, wanted, axis: int) -> float:
         h = self.half_width[axis]
         y = self.y[axis]
+        self._y_before[axis] = y
         if wanted > y + self.resolution:
             u = wanted + h
         elif wanted < y - self.resolution:
@@ -102,6 +112,7 @@ class SmoothBacklashInverse(BacklashInverse):
 
     def command(self, wanted, axis: int) -> float:
         h = self.half_width[axis]
+        self._y_before[axis] = self.y[axis]
         last = self._last_wanted[axis]
         if last is None:
             last = self.y[axis]
@@ -126,6 +137,9 @@ class NoCompensation:
 
     def initialise(self, knob_positions) -> None:
         pass
+
+    def override(self, knob_positions) -> tuple[float, ...]:
+        return tuple(float(q) for q in knob_positions)
 
     def __call__(self, wanted) -> tuple[float, ...]:
         return tuple(float(w) for w in wanted)

@@ -94,6 +94,8 @@ class LockSystem:
             self.driver.disable()
         elif verdict.holding:
             self.chain.reset(self.state)  # resume bumpless from where the motors are
+        elif wanted is not None and hasattr(self.chain, "applied"):
+            self.chain.applied(verdict.setpoints)  # a limit may have clipped the goals
 
     def write(self, t_ns: int) -> None:
         if self.setpoints is not None:

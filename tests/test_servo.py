@@ -176,3 +176,19 @@ def test_tracker_velocity_extrapolates_over_the_latency():
     assert smith.last_error_px[0] == pytest.approx(26.0, rel=1e-6)
     w_plain = smith.rate(dataclasses.replace(obs, x_px=C[0] + 26, vx_px_s=0.0), C, _model(), now, 0.04)
     assert w_ff[1] > w_plain[1] > 0
+
+
+def test_clipped_setpoints_bring_the_model_along():
+    from endolock.types import MotorSetpoints, TipDemand
+
+    ch = _chain(backlash_compensation="hard", backlash_rad=(0.04, 0.04))
+    sp = ch.kinematics(TipDemand((0.0, 1.0)), 0.04)  # asks for 0.04 rad of bend about y
+    assert ch.bend[1] == pytest.approx(0.04)
+    clipped = list(sp.positions_rad)
+    clipped[1] = 0.05  # the safety filter let the knob move 0.05 rad only
+    ch.applied(MotorSetpoints(tuple(clipped)))
+    # 0.02 of the knob's travel took up the play: the tendon moved 0.03 rad, the bend 0.015
+    assert ch.bend[1] == pytest.approx(0.5 * (0.05 - 0.02))
+    assert ch.model.goal[1] == pytest.approx(ch.bend[1])
+    ch.applied(MotorSetpoints(tuple(clipped)))  # unchanged: nothing happens
+    assert ch.bend[1] == pytest.approx(0.015)
