@@ -60,8 +60,9 @@ class Loop:
         deadline = start
         previous = None
         stats = self.stats
+        first = stats.cycles  # counts accumulate over runs; ``cycles`` is for this run
         while True:
-            if cycles is not None and stats.cycles >= cycles:
+            if cycles is not None and stats.cycles - first >= cycles:
                 stats.stopped_by = "cycles"
                 break
             if end is not None and deadline >= end:
@@ -82,11 +83,11 @@ class Loop:
             next_deadline = deadline + self.period_ns
             finished = self.clock.now_ns()
             if finished > next_deadline:
+                # resume on the first deadline of the grid still ahead of us
                 stats.overruns += 1
-                missed = (finished - next_deadline) // self.period_ns
-                if missed:
-                    stats.skipped_deadlines += missed
-                    next_deadline += missed * self.period_ns
+                missed = (finished - next_deadline) // self.period_ns + 1
+                stats.skipped_deadlines += missed
+                next_deadline += missed * self.period_ns
             deadline = next_deadline
         return stats
 
