@@ -22,8 +22,9 @@ def with_overrides(cfg: Config, *, seed: int | None = None, seconds: float | Non
     return cfg
 
 
-def run_demo(cfg: Config, *, realtime: bool = False, drives: str | None = None) -> dict:
+def run_demo(cfg: Config, *, realtime: bool = False, drives: str | None = None, record=None) -> dict:
     asm = build(cfg, realtime=realtime, drives=drives)
+    recorder = None
     try:
         scope = asm.scope
         if scope is None:
@@ -33,14 +34,21 @@ def run_demo(cfg: Config, *, realtime: bool = False, drives: str | None = None) 
         times: list[float] = []
         t0 = asm.clock.now_ns()
 
-        def record(t_ns: int) -> None:
+        def record_error(t_ns: int) -> None:
             x, y = scope.target_px(t_ns)
             errors.append(math.hypot(x - goal[0], y - goal[1]))
             times.append((t_ns - t0) / 1e9)
 
-        asm.loop.observers.append(record)
+        asm.loop.observers.append(record_error)
+        if record is not None:
+            from endolock.telemetry.recorder import McapRecorder
+
+            recorder = McapRecorder(record)
+            asm.loop.observers.append(recorder.observe(asm.loop, asm.system, truth=scope.target_px))
         stats = asm.loop.run(duration_s=cfg.loop.seconds)
     finally:
+        if recorder is not None:
+            recorder.close()
         asm.close()
     err = np.asarray(errors)
     stages = {name: {"p50_ms": s["p50_ms"], "p99_ms": s["p99_ms"]}

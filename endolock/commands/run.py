@@ -12,6 +12,7 @@ def add_parser(sub) -> None:
     p.add_argument("--config", type=Path, required=True, help="deployment file (TOML)")
     p.add_argument("--target", help="lock this circle on the first frame: X,Y,R in px (real cameras)")
     p.add_argument("--seconds", type=float, help="override loop.seconds (0 = until stopped)")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap", help="record every cycle to MCAP")
     p.set_defaults(func=run)
 
 
@@ -45,12 +46,24 @@ def run(args) -> int:
 
     seconds = cfg.loop.seconds if args.seconds is None else args.seconds
     asm = build(cfg, pick_target=pick)
+    recorder = None
+    if args.record:
+        from endolock.telemetry.recorder import McapRecorder
+
+        try:
+            recorder = McapRecorder(args.record)
+        except BaseException:
+            asm.close()
+            raise
+        asm.loop.observers.append(recorder.observe(asm.loop, asm.system))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
         stats = asm.loop.run(duration_s=seconds or None, stop=stop)
     finally:
+        if recorder is not None:
+            recorder.close()
         asm.close()
     print(f"endolock run: {stats.cycles} cycles, {asm.system.frames_processed} frames, "
           f"{stats.overruns} overruns, stopped by {stats.stopped_by}")

@@ -17,6 +17,7 @@ class Spans:
     def __init__(self, capacity: int = 100_000) -> None:
         self.capacity = capacity
         self._samples: dict[str, list[int]] = {}
+        self.last_ns: dict[str, int] = {}  # the latest duration of each span, for per-cycle records
 
     @contextmanager
     def span(self, name: str):
@@ -27,6 +28,7 @@ class Spans:
             self.record(name, time.perf_counter_ns() - t0)
 
     def record(self, name: str, duration_ns: int) -> None:
+        self.last_ns[name] = duration_ns
         samples = self._samples.setdefault(name, [])
         if len(samples) >= self.capacity:  # keep memory bounded on a long-running daemon
             del samples[: self.capacity // 2]
