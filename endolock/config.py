@@ -59,6 +59,14 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class ServiceConfig:
+    """The operator's HTTP API of `endolock run` (see docs/operations.md)."""
+
+    api_host: str = param("127.0.0.1", "address the API listens on; keep it on loopback unless the network is the robot's own")
+    api_port: int = param(0, "TCP port of the API; 0 = no API", ge=0, le=65535)
+
+
+@dataclass(frozen=True)
 class Config:
     """A deployment of endolock."""
 
@@ -69,6 +77,7 @@ class Config:
     drivers: DriversConfig = section(DriversConfig)
     safety: SafetyConfig = section(SafetyConfig)
     hil: HilConfig = section(HilConfig)
+    service: ServiceConfig = section(ServiceConfig)
 
     def validate(self) -> None:
         n = self.drivers.n_motors

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from endolock.capture.base import FrameSource
 from endolock.drivers.base import Driver
+from endolock.operator import ClearEStop, EStop, Lock, OperatorMailbox, Release
 from endolock.safety import SafetyFilter
 from endolock.telemetry.spans import Spans
 from endolock.types import Frame, MotorSetpoints, MotorState, TargetObservation, TrackStatus
@@ -38,6 +39,9 @@ class LockSystem:
         self.holding_reason = ""
         self._last_obs_ns: int | None = None
         self._started = False
+        self.mailbox: OperatorMailbox | None = None  # commands from the operator's threads
+        self._pending_lock: Lock | None = None
+        self.notice = ""  # the last operator command's outcome, for the status
 
     def start(self, t_ns: int) -> None:
         self.driver.enable()
@@ -54,10 +58,52 @@ class LockSystem:
         self.observation = obs
         self.locked = True
 
+    def release(self) -> None:
+        """Stop servoing on the target; the motors hold where they are."""
+        self.locked = False
+        self.observation = None
+        self._pending_lock = None
+
+    def _apply(self, command) -> None:
+        if isinstance(command, Lock):
+            self._pending_lock = command
+        elif isinstance(command, Release):
+            self.release()
+            self.notice = "released"
+        elif isinstance(command, EStop):
+            self.safety.estop()
+            self.driver.disable()
+            self.notice = "e-stop"
+        elif isinstance(command, ClearEStop) and self.safety.estopped:
+            self.safety.estopped = False
+            self.release()
+            self.driver.enable()
+            state = self.driver.read()
+            self.chain.reset(state)
+            self.safety.reset(state, state.t_ns)
+            self.notice = "e-stop cleared"
+
+    def status(self, t_ns: int) -> dict:
+        obs = self.observation
+        return {
+            "t_ns": t_ns,
+            "state": "e-stop" if self.safety.estopped else ("locked" if self.locked else "idle"),
+            "holding": self.holding_reason,
+            "notice": self.notice,
+            "frames_processed": self.frames_processed,
+            "target": None if obs is None else {"x_px": obs.x_px, "y_px": obs.y_px, "radius_px": obs.radius_px,
+                                                "status": obs.status.value},
+            "motors_rad": None if self.state is None else list(self.state.positions_rad),
+            "drive_fault": None if self.state is None else self.state.fault.value,
+        }
+
     # -- ControlSystem --------------------------------------------------------------
     def read(self, t_ns: int) -> None:
         if not self._started:
             self.start(t_ns)
+        if self.mailbox is not None:
+            for command in self.mailbox.drain():
+                self._apply(command)
         with self.spans.span("capture"):
             self.frame = self.source.read()
         with self.spans.span("drive_read"):
@@ -67,9 +113,12 @@ class LockSystem:
         fresh: TargetObservation | None = None
         frame = self.frame
         if frame is not None:
-            if not self.locked and self.pick_target is not None:
+            if self._pending_lock is not None:
+                self._lock_from_operator(frame, self._pending_lock)
+            elif not self.locked and self.pick_target is not None:
                 pick = self.pick_target(frame)
                 if pick is not None:
+                    self.pick_target = None  # the start-up pick is used once; later locks come from the operator
                     self.lock_on(frame, *pick)
             elif self.locked:
                 with self.spans.span("measure"):
@@ -94,6 +143,20 @@ class LockSystem:
             self.driver.disable()
         elif verdict.holding:
             self.chain.reset(self.state)  # resume bumpless from where the motors are
+
+    def _lock_from_operator(self, frame: Frame, cmd: Lock) -> None:
+        self._pending_lock = None
+        h, w = frame.image.shape[:2]
+        if not (0 <= cmd.x_px < w and 0 <= cmd.y_px < h):
+            self.notice = f"lock refused: ({cmd.x_px:.0f}, {cmd.y_px:.0f}) is outside the {w}x{h} frame"
+            return
+        try:
+            self.lock_on(frame, cmd.x_px, cmd.y_px, cmd.radius_px)
+        except ValueError as exc:  # the tracker refuses a circle it cannot use
+            self.notice = f"lock refused: {exc}"
+            return
+        self.chain.reset(self.state)  # start servoing from where the motors are
+        self.notice = "locked"
 
     def write(self, t_ns: int) -> None:
         if self.setpoints is not None:

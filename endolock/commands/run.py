@@ -1,18 +1,19 @@
-"""`endolock run --config FILE`: the service loop from a deployment file."""
+"""`endolock run --config FILE`: the service loop from a deployment file, with the
+operator's API when `service.api_port` (or `--api-port`) is set."""
 
 from __future__ import annotations
 
 import signal
-import threading
 from pathlib import Path
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run the service loop from a deployment file")
     p.add_argument("--config", type=Path, required=True, help="deployment file (TOML)")
-    p.add_argument("--target", help="lock this circle on the first frame: X,Y,R in px (real cameras)")
+    p.add_argument("--target", help="lock this circle on the first frame: X,Y,R in px")
     p.add_argument("--seconds", type=float, help="override loop.seconds (0 = until stopped)")
     p.add_argument("--record", type=Path, metavar="FILE.mcap", help="record every cycle to MCAP")
+    p.add_argument("--api-port", type=int, help="serve the operator API on this port (overrides service.api_port)")
     p.set_defaults(func=run)
 
 
@@ -31,37 +32,46 @@ def parse_target(text: str) -> tuple[float, float, float]:
 def run(args) -> int:
     from endolock.config import load_config
     from endolock.errors import UserError
+    from endolock.operator import OperatorMailbox
     from endolock.service import build
 
     cfg = load_config(args.config)
-    pick = None
-    if args.target:
-        target = parse_target(args.target)
-
-        def pick(frame, _t=target):
-            h, w = frame.image.shape[:2]
-            if not (0 <= _t[0] < w and 0 <= _t[1] < h):
-                raise UserError(f"--target {args.target}: outside the {w}x{h} frame")
-            return _t
-
+    target = parse_target(args.target) if args.target else None
+    if args.seconds is not None and args.seconds < 0:
+        raise UserError(f"--seconds {args.seconds}: expected 0 (until stopped) or a positive number")
     seconds = cfg.loop.seconds if args.seconds is None else args.seconds
+    port = cfg.service.api_port if args.api_port is None else args.api_port
+    if not 0 <= port <= 65535:
+        raise UserError(f"--api-port {port}: expected 0..65535")
+    pick = (lambda frame, _t=target: _t) if target else None
     asm = build(cfg, pick_target=pick)
-    recorder = None
-    if args.record:
-        from endolock.telemetry.recorder import McapRecorder
-
-        try:
-            recorder = McapRecorder(args.record)
-        except BaseException:
-            asm.close()
-            raise
-        asm.loop.observers.append(recorder.observe(asm.loop, asm.system))
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    recorder = api = None
     try:
-        stats = asm.loop.run(duration_s=seconds or None, stop=stop)
+        source = asm.system.source
+        if target and source.width and not (0 <= target[0] < source.width and 0 <= target[1] < source.height):
+            raise UserError(f"--target {args.target}: outside the {source.width}x{source.height} frame")
+        mailbox = OperatorMailbox()
+        asm.system.mailbox = mailbox
+        asm.loop.observers.append(lambda t: mailbox.publish(asm.system.status(t)))
+        if args.record:
+            from endolock.telemetry.recorder import McapRecorder
+
+            recorder = McapRecorder(args.record)
+            asm.loop.observers.append(recorder.observe(asm.loop, asm.system))
+        if port:
+            from endolock.api import OperatorAPI
+
+            try:
+                api = OperatorAPI(mailbox, cfg.service.api_host, port).start()
+            except OSError as exc:
+                raise UserError(f"service.api_port {port}: cannot listen on {cfg.service.api_host}: {exc.strerror}") from None
+            print(f"endolock run: operator API on http://{api.address[0]}:{api.address[1]}", flush=True)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: mailbox.stop.set())
+        stats = asm.loop.run(duration_s=seconds or None, stop=mailbox.stop)
     finally:
+        if api is not None:
+            api.close()
         if recorder is not None:
             recorder.close()
         asm.close()

@@ -1,0 +1,91 @@
+"""The operator's API against a running loop (real clock, loopback, bounded in time)."""
+
+import json
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from endolock.api import OperatorAPI
+from endolock.config import default_config
+from endolock.demo import with_overrides
+from endolock.operator import OperatorMailbox
+from endolock.service import build
+
+
+def _post(base, path, body=None):
+    data = json.dumps(body or {}).encode()
+    req = urllib.request.Request(base + path, data=data, method="POST", headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=2) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def _get(base, path):
+    with urllib.request.urlopen(base + path, timeout=2) as r:
+        return json.loads(r.read())
+
+
+def _until(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError("not reached in time")
+
+
+@pytest.fixture
+def service():
+    cfg = with_overrides(default_config(), seconds=30.0)
+    asm = build(cfg, realtime=True, pick_target=lambda frame: None)  # no target until the operator says
+    mailbox = OperatorMailbox()
+    asm.system.mailbox = mailbox
+    asm.loop.observers.append(lambda t: mailbox.publish(asm.system.status(t)))
+    api = OperatorAPI(mailbox).start()
+    runner = threading.Thread(target=lambda: asm.loop.run(duration_s=30.0, stop=mailbox.stop), daemon=True)
+    runner.start()
+    host, port = api.address
+    yield f"http://{host}:{port}", asm, mailbox
+    mailbox.stop.set()
+    runner.join(timeout=5)
+    api.close()
+    asm.close()
+
+
+@pytest.mark.timeout(60)
+def test_lock_estop_clear_and_stop_through_the_api(service):
+    base, asm, mailbox = service
+    assert _until(lambda: _get(base, "/status").get("state") == "idle")
+    tx, ty = asm.scope.target_px(asm.clock.now_ns())
+    assert _post(base, "/lock", {"x_px": tx, "y_px": ty, "radius_px": 30})[0] == 202
+    status = _until(lambda: (s := _get(base, "/status"))["state"] == "locked" and s["target"] and s)
+    assert status["target"]["status"] in ("tracking", "rejected")
+    assert _post(base, "/estop")[0] == 202
+    _until(lambda: _get(base, "/status")["state"] == "e-stop")
+    assert asm.system.driver.enabled is False
+    assert _post(base, "/estop/clear")[0] == 202
+    _until(lambda: _get(base, "/status")["state"] == "idle")
+    assert asm.system.driver.enabled is True
+    assert _post(base, "/stop")[0] == 202
+    _until(lambda: mailbox.stop.is_set())
+
+
+@pytest.mark.timeout(30)
+def test_bad_requests_are_refused_with_a_reason(service):
+    base, asm, _ = service
+    assert _post(base, "/lock", {"x_px": "left", "y_px": 1, "radius_px": 3}) == (400, {"error": "x_px: expected a number, got 'left'"})
+    assert _post(base, "/lock", {"x_px": 1, "y_px": 1, "radius_px": 0})[0] == 400
+    assert _post(base, "/nowhere")[0] == 404
+    req = urllib.request.Request(base + "/lock", data=b"{not json", method="POST")
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(req, timeout=2)
+    assert err.value.code == 400
+    assert _post(base, "/lock", {"x_px": 5000, "y_px": 1, "radius_px": 3})[0] == 202
+    _until(lambda: "outside" in _get(base, "/status")["notice"])
+    assert asm.system.locked is False
