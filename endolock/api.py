@@ -1,5 +1,7 @@
 """A small JSON-over-HTTP API for the operator, on loopback by default.
 
+GET  /                        → the operator's page: live view, drag a circle to lock
+GET  /frame.jpg               → the newest frame with the target drawn on it
 GET  /status                  → the loop's latest status snapshot
 POST /lock    {"x_px", "y_px", "radius_px"} → lock that circle on the next frame
 POST /release                 → stop servoing, hold the motors
@@ -34,9 +36,29 @@ class _Handler(BaseHTTPRequestHandler):
         self.end_headers()
         self.wfile.write(data)
 
+    def _send(self, code: int, content_type: str, data: bytes) -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(data)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(data)
+
     def do_GET(self) -> None:
         if self.path == "/status":
             self._reply(200, self.mailbox.status)
+        elif self.path in ("/", "/index.html"):
+            from endolock.ui import PAGE
+
+            self._send(200, "text/html; charset=utf-8", PAGE.encode())
+        elif self.path.startswith("/frame.jpg"):
+            from endolock.ui import render_view
+
+            view = self.mailbox.view
+            if view is None:
+                self._reply(503, {"error": "no frame yet"})
+            else:
+                self._send(200, "image/jpeg", render_view(*view))
         else:
             self._reply(404, {"error": f"no such endpoint: GET {self.path}"})
 

@@ -42,6 +42,7 @@ class OperatorMailbox:
         self._lock = threading.Lock()
         self._pending: list[Command] = []
         self._status: dict[str, Any] = {"state": "starting"}
+        self._view: tuple[Any, Any] | None = None  # (frame, observation) for the live view
         self.stop = threading.Event()
 
     def send(self, command: Command) -> None:
@@ -59,3 +60,13 @@ class OperatorMailbox:
     @property
     def status(self) -> dict[str, Any]:
         return self._status
+
+    def publish_view(self, frame: Any, observation: Any) -> None:
+        """The newest frame and what the tracker made of it; encoding is the reader's job,
+        so the loop pays one reference swap."""
+        if frame is not None:
+            self._view = (frame, observation)
+
+    @property
+    def view(self) -> tuple[Any, Any] | None:
+        return self._view

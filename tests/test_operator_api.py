@@ -47,6 +47,7 @@ def service():
     mailbox = OperatorMailbox()
     asm.system.mailbox = mailbox
     asm.loop.observers.append(lambda t: mailbox.publish(asm.system.status(t)))
+    asm.loop.observers.append(lambda t: mailbox.publish_view(asm.system.frame, asm.system.observation))
     api = OperatorAPI(mailbox).start()
     runner = threading.Thread(target=lambda: asm.loop.run(duration_s=30.0, stop=mailbox.stop), daemon=True)
     runner.start()
@@ -89,3 +90,25 @@ def test_bad_requests_are_refused_with_a_reason(service):
     assert _post(base, "/lock", {"x_px": 5000, "y_px": 1, "radius_px": 3})[0] == 202
     _until(lambda: "outside" in _get(base, "/status")["notice"])
     assert asm.system.locked is False
+
+
+@pytest.mark.timeout(30)
+def test_the_operator_page_and_the_live_view(service):
+    import cv2
+    import numpy as np
+
+    base, asm, _ = service
+    with urllib.request.urlopen(base + "/", timeout=2) as r:
+        page = r.read().decode()
+    assert "<canvas" in page and "/lock" in page and "estop" in page
+    jpeg = _until(lambda: _fetch_frame(base))
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+
+
+def _fetch_frame(base):
+    try:
+        with urllib.request.urlopen(base + "/frame.jpg", timeout=2) as r:
+            return r.read()
+    except urllib.error.HTTPError:
+        return None  # 503 until the first frame arrives

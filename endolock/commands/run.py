@@ -53,6 +53,7 @@ def run(args) -> int:
         mailbox = OperatorMailbox()
         asm.system.mailbox = mailbox
         asm.loop.observers.append(lambda t: mailbox.publish(asm.system.status(t)))
+        asm.loop.observers.append(lambda t: mailbox.publish_view(asm.system.frame, asm.system.observation))
         if args.record:
             from endolock.telemetry.recorder import McapRecorder
 
