@@ -14,6 +14,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seconds", type=float, help="override loop.seconds (0 = until stopped)")
     p.add_argument("--record", type=Path, metavar="FILE.mcap", help="record every cycle to MCAP")
     p.add_argument("--api-port", type=int, help="serve the operator API on this port (overrides service.api_port)")
+    p.add_argument("--realtime", action="store_true", help="run on the wall clock whatever loop.clock says")
     p.set_defaults(func=run)
 
 
@@ -44,7 +45,7 @@ def run(args) -> int:
     if not 0 <= port <= 65535:
         raise UserError(f"--api-port {port}: expected 0..65535")
     pick = (lambda frame, _t=target: _t) if target else None
-    asm = build(cfg, pick_target=pick)
+    asm = build(cfg, pick_target=pick, realtime=True if args.realtime else None)
     recorder = api = None
     try:
         source = asm.system.source
