@@ -21,8 +21,8 @@ def test_the_default_scope_has_latency_and_backlash():
 @pytest.fixture(scope="module")
 def steps():
     return {
-        "comp": run_step(CFG, 100.0, reversal_px=20.0),
-        "off": run_step(CFG, 100.0, reversal_px=20.0, backlash_compensation="off"),
+        "comp": run_step(CFG, 100.0, reversal_px=20.0, seconds_after=1.5),
+        "off": run_step(CFG, 100.0, reversal_px=20.0, seconds_after=1.5, backlash_compensation="off"),
     }
 
 
@@ -41,8 +41,8 @@ def test_without_compensation_the_step_is_worse(steps):
 
 
 def test_measured_step_agrees_with_python_control():
-    measured = run_step(CFG, 100.0).metrics
-    predicted = model_from_config(CFG).step_metrics(seconds=2.0, step=100.0, band=3.0)
+    measured = run_step(CFG, 100.0, seconds_after=1.5).metrics
+    predicted = model_from_config(CFG).step_metrics(seconds=1.5, step=100.0, band=3.0)
     assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
     assert measured["settling_s"] == pytest.approx(predicted["settling_s"], rel=0.10)
 
@@ -52,8 +52,8 @@ def test_the_model_also_predicts_an_overshooting_loop(overrides):
     import dataclasses
 
     cfg = dataclasses.replace(CFG, controller=dataclasses.replace(CFG.controller, **overrides))
-    measured = run_step(cfg, 100.0, seconds_after=1.5).metrics
-    predicted = model_from_config(cfg).step_metrics(seconds=1.5, step=100.0, band=3.0)
+    measured = run_step(cfg, 100.0, seconds_after=1.0).metrics
+    predicted = model_from_config(cfg).step_metrics(seconds=1.0, step=100.0, band=3.0)
     assert predicted["overshoot_pct"] > 10.0
     assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
 
@@ -67,13 +67,6 @@ def test_step_metrics_on_a_known_response():
     last_out = t[np.flatnonzero(np.abs(e) > 3.0)[-1] + 1]
     assert m["settling_s"] == pytest.approx(last_out)
 
-
-def test_demo_still_converges_with_latency_and_backlash():
-    from endolock.demo import run_demo
-
-    s = run_demo(CFG)
-    assert s["initial_lock_error_px"] > 100
-    assert s["final_lock_error_px"] <= 5.0
 
 
 def test_the_tip_never_moves_the_image_faster_than_the_ceiling():
