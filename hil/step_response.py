@@ -109,6 +109,9 @@ def run_step(cfg: Config, step_px: float = 100.0, *, reversal_px: float = 0.0, s
         scope = asm.scope
         if tracker == "oracle":
             asm.system.tracker = OracleTracker(scope, noise_px, seed=cfg.hil.scene.seed)
+            # nothing looks at the pixels: deliver one blank image instead of rendering
+            blank = np.zeros((cfg.hil.camera.height, cfg.hil.camera.width, 3), np.uint8)
+            scope.render = lambda t_ns, seq=0: blank
         goal = (cfg.hil.camera.width / 2, cfg.hil.camera.height / 2)
         t0 = asm.clock.now_ns()
         t_step = t0 + round(STEP_AT_S * 1e9)
