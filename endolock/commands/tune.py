@@ -35,6 +35,10 @@ def run(args) -> int:
         raise UserError("--step-px and --band-px must be positive")
     cfg = load_config(args.config) if args.config else default_config()
     name = str(args.config) if args.config else "examples/sim.toml"
+    if (args.measure or args.identify) and cfg.camera.source != "virtual":
+        flag = "--measure" if args.measure else "--identify"
+        raise UserError(f"{name}: {flag} needs camera.source = 'virtual' (on a real scope: "
+                        "controllers.identify.run_sweep with the driver and the tracker, docs/control.md)")
     c = cfg.controller
     model = model_from_config(cfg)
     mg = model.margins()
@@ -67,8 +71,6 @@ def run(args) -> int:
         print(f"  proposed     none: {exc}")
     measured = None
     if args.measure:
-        if cfg.camera.source != "virtual":
-            raise UserError(f"{name}: --measure needs camera.source = 'virtual'")
         from endolock.hil.step_response import run_step
 
         measured = run_step(cfg, args.step_px, band_px=args.band_px, seconds_after=3.0)
@@ -77,8 +79,6 @@ def run(args) -> int:
         print(f"  measured     virtual endoscope: overshoot {mm['overshoot_pct']:.2f} %, rise {_fmt(mm['rise_s'], ' s')}, "
               f"settling {_fmt(mm['settling_s'], ' s')}, final error {mm['final_error_px']:.2f} px")
     if args.identify:
-        if cfg.camera.source != "virtual":
-            raise UserError(f"{name}: --identify on a real scope: see docs/control.md (run_sweep with the driver and tracker)")
         from endolock.controllers.identify import identify_sim_backlash
 
         widths = []
