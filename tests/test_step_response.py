@@ -58,6 +58,21 @@ def test_the_model_also_predicts_an_overshooting_loop(overrides):
     assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
 
 
+def test_the_model_predicts_a_wrong_depth_assumption():
+    import dataclasses
+
+    # the board is nearer than the controller assumes: the image gain is 16 % higher
+    scene = dataclasses.replace(CFG.hil.scene, board_distance_mm=25.0)
+    cfg = dataclasses.replace(CFG, hil=dataclasses.replace(CFG.hil, scene=scene))
+    model = model_from_config(cfg)
+    assert model.plant_gain == pytest.approx(1.164, abs=0.01)
+    measured = run_step(cfg, 100.0, seconds_after=1.5).metrics
+    predicted = model.step_metrics(seconds=1.5, step=100.0, band=3.0)
+    assert predicted["overshoot_pct"] > 0.3
+    assert abs(measured["overshoot_pct"] - predicted["overshoot_pct"]) <= 2.0
+    assert measured["settling_s"] == pytest.approx(predicted["settling_s"], rel=0.10)
+
+
 def test_step_metrics_on_a_known_response():
     t = np.arange(0, 2, 0.001)
     e = 100 * np.exp(-t / 0.1) * np.cos(2 * np.pi * t)  # damped, overshoots below zero
