@@ -41,6 +41,12 @@ class LoopModel:
     kind: str = "ibvs"
     kp: float = 2.0
     ki: float = 0.3
+    # the servo's nonlinear parts, for step_nonlinear (image px units)
+    gain_inf: float | None = None  # λ∞ (None: = gain, constant)
+    gain_slope: float = 30.0  # λ'(0), per unit of normalised error
+    focal_px: float = 500.0
+    ceiling_px_s: float = math.inf  # image-speed ceiling (max px per frame / T)
+    dead_zone_px: float = 0.0
 
     # -- transfer functions ------------------------------------------------------------------
     def _z(self):
@@ -120,6 +126,60 @@ class LoopModel:
         t, e = self.step(seconds, step)
         return step_metrics(t, e, step, band)
 
+    # -- the nonlinear loop (adaptive gain, speed ceiling, dead zone) ---------------------------
+    def nonlinear_system(self):
+        """The same loop as a python-control discrete nonlinear system, in image px, with
+        the servo's adaptive gain, speed ceiling and dead zone. States: bend goal v (of the
+        previous sample), motor p, model p̂, and the last N values of (r − p) and p̂."""
+        from endolock.controllers.servo import adaptive_gain
+
+        T, N = self.frame_period_s, self.latency_frames
+        a = math.exp(-T / self.motor_tau_s)
+        am = math.exp(-T / self.model_tau_s)
+        g = self.plant_gain
+        lam0 = self.gain
+        laminf = self.gain if self.gain_inf is None else self.gain_inf
+        f, ceiling, dz, smith = self.focal_px, self.ceiling_px_s, self.dead_zone_px, self.smith
+
+        def law(x, r):
+            v, p, ph = x[0], x[1], x[2]
+            e_meas = x[3 + N - 1] if N else r - p
+            e = e_meas - (ph - (x[3 + 2 * N - 1] if N else ph)) if smith else e_meas
+            rate = 0.0 if abs(e) < dz else adaptive_gain(abs(e) / f, lam0, laminf, self.gain_slope) * e
+            rate = max(-ceiling, min(ceiling, rate))
+            return v + T * rate
+
+        def update(t, x, u, params):
+            r = u[0]
+            v_new = law(x, r)
+            p, ph = x[1], x[2]
+            errs = np.concatenate([[r - p], x[3 : 3 + N][:-1]]) if N else np.zeros(0)
+            phs = np.concatenate([[ph], x[3 + N : 3 + 2 * N][:-1]]) if N else np.zeros(0)
+            return np.concatenate([[v_new, a * p + (1 - a) * g * v_new, am * ph + (1 - am) * v_new], errs, phs])
+
+        def output(t, x, u, params):
+            return np.array([x[1], law(x, u[0])])
+
+        return ct.nlsys(update, output, states=3 + 2 * N, inputs=1, outputs=2, dt=T, name="servo_loop")
+
+    def step_nonlinear(self, seconds: float = 2.0, step: float = 100.0, resolution_s: float = 0.001):
+        """The predicted error after a ``step`` px target step, with the nonlinear servo."""
+        T = self.frame_period_s
+        n = int(round(seconds / T)) + 1
+        resp = ct.input_output_response(self.nonlinear_system(), np.arange(n) * T, step * np.ones(n))
+        p, v = np.asarray(resp.outputs[0]).ravel(), np.asarray(resp.outputs[1]).ravel()
+        t = np.arange(0.0, (n - 1) * T, resolution_s)
+        j = np.minimum((t / T + 1e-9).astype(int), n - 1)
+        gv = self.plant_gain * v[j]
+        p_fine = gv + (p[j] - gv) * np.exp(-(t - j * T) / self.motor_tau_s)
+        return t, step - p_fine
+
+    def step_metrics_nonlinear(self, seconds: float = 2.0, step: float = 100.0, band: float = 3.0) -> dict:
+        if self.kind != "ibvs":
+            return self.step_metrics(seconds, step, band)
+        t, e = self.step_nonlinear(seconds, step)
+        return step_metrics(t, e, step, band)
+
 
 ROBUST_GAINS = (0.8, 1.25)  # the image gain may be off this much (depth, geometry)
 
@@ -176,11 +236,14 @@ def model_from_config(cfg) -> LoopModel:
         plant_gain = (true_gain if true_gain is not None else assumed) / kin.bend_per_motor
     else:
         plant_gain = 1.0 if true_gain is None else true_gain / assumed
+    focal = cfg.hil.camera.focal_px if cfg.camera.source == "virtual" else cfg.camera.width / 2 / 1.19
+    ceiling = min(c.max_image_motion_px_per_frame * rate, c.max_rate_rad_s * focal * assumed / kin.bend_per_motor)
     return LoopModel(frame_period_s=1.0 / rate, latency_frames=int(round(latency)),
                      motor_tau_s=motor_tau, model_tau_s=c.motor_tau_s,
                      gain=max(c.lambda_0, c.lambda_inf), plant_gain=plant_gain,
                      smith=(c.kind == "ibvs" and c.latency_compensation == "smith"),
-                     kind=c.kind, kp=c.kp, ki=c.ki)
+                     kind=c.kind, kp=c.kp, ki=c.ki, gain_inf=c.lambda_inf, gain_slope=c.lambda_slope,
+                     focal_px=focal, ceiling_px_s=ceiling, dead_zone_px=c.dead_zone_px)
 
 
 def check_deployment(cfg) -> None:

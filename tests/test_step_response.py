@@ -73,6 +73,19 @@ def test_the_model_predicts_a_wrong_depth_assumption():
     assert measured["settling_s"] == pytest.approx(predicted["settling_s"], rel=0.10)
 
 
+def test_the_nonlinear_model_predicts_the_adaptive_gain():
+    import dataclasses
+
+    ctrl = dataclasses.replace(CFG.controller, lambda_0=6.0, lambda_inf=3.0, lambda_slope=10.0)
+    cfg = dataclasses.replace(CFG, controller=ctrl)
+    model = model_from_config(cfg)
+    measured = run_step(cfg, 100.0, seconds_after=1.5).metrics
+    nonlinear = model.step_metrics_nonlinear(seconds=1.5, step=100.0, band=3.0)
+    linear = model.step_metrics(seconds=1.5, step=100.0, band=3.0)  # at λ0 throughout
+    assert measured["settling_s"] == pytest.approx(nonlinear["settling_s"], rel=0.10)
+    assert linear["settling_s"] < 0.92 * measured["settling_s"]  # the linear model cannot see it
+
+
 def test_step_metrics_on_a_known_response():
     t = np.arange(0, 2, 0.001)
     e = 100 * np.exp(-t / 0.1) * np.cos(2 * np.pi * t)  # damped, overshoots below zero

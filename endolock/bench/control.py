@@ -1,7 +1,9 @@
 """The control section: each controller on the virtual endoscope's 100 px target step
 (4 frames camera latency, 2° backlash per knob — the embedded sim.toml), side by side with
-python-control's prediction for the same loop model, and the time of one controller
-update (servo law + IK + compensation: ``chain.control`` + ``chain.kinematics``)."""
+python-control's prediction for the same loop model (``predicted_*``: the discrete
+nonlinear system with the servo's adaptive gain, ceiling and dead zone;
+``linear_predicted_*``: the linear model the margins come from), and the time of one
+controller update (servo law + IK + compensation: ``chain.control`` + ``chain.kinematics``)."""
 
 from __future__ import annotations
 
@@ -74,7 +76,8 @@ def run(options) -> dict:
         us = np.asarray(_time_updates(cfg, repeats), dtype=float) / 1e3
         step = run_step(cfg, 100.0, seconds_after=after).metrics
         model = model_from_config(cfg)
-        pred = model.step_metrics(seconds=after, step=100.0, band=3.0)
+        pred = model.step_metrics_nonlinear(seconds=after, step=100.0, band=3.0)
+        linear = model.step_metrics(seconds=after, step=100.0, band=3.0)
         row = {
             "us_p50": float(np.percentile(us, 50)),
             "us_p99": float(np.percentile(us, 99)),
@@ -85,6 +88,8 @@ def run(options) -> dict:
             "iae_px_s": step["iae_px_s"],
             "predicted_overshoot_pct": pred["overshoot_pct"],
             "predicted_settling_s": pred["settling_s"],
+            "linear_predicted_overshoot_pct": linear["overshoot_pct"],
+            "linear_predicted_settling_s": linear["settling_s"],
         }
         if not quick or method in ("ibvs+backlash-comp", "ibvs-no-comp"):
             rev = run_step(cfg, 100.0, reversal_px=20.0, seconds_after=after).metrics

@@ -54,8 +54,13 @@ def run(args) -> int:
     stable = "stable" if mg["stable"] else "UNSTABLE"
     print(f"  configured   {gains}: {stable}, gain margin {_fmt(mg['gain_margin_db'], ' dB')} at {_fmt(mg['phase_crossover_hz'], ' Hz')}, "
           f"phase margin {_fmt(mg['phase_margin_deg'], '°')} at {_fmt(mg['gain_crossover_hz'], ' Hz')}")
-    print(f"               {args.step_px:g} px step: overshoot {sm['overshoot_pct']:.2f} %, rise {_fmt(sm['rise_s'], ' s')}, "
+    print(f"               {args.step_px:g} px step, linear model: overshoot {sm['overshoot_pct']:.2f} %, rise {_fmt(sm['rise_s'], ' s')}, "
           f"settling (±{args.band_px:g} px) {_fmt(sm['settling_s'], ' s')}")
+    if c.kind == "ibvs":
+        nl = model.step_metrics_nonlinear(seconds=3.0, step=args.step_px, band=args.band_px)
+        out["configured_nonlinear"] = nl
+        print(f"               with the speed ceiling, adaptive gain and dead zone: overshoot {nl['overshoot_pct']:.2f} %, "
+              f"rise {_fmt(nl['rise_s'], ' s')}, settling {_fmt(nl['settling_s'], ' s')}")
     try:
         ibvs = dataclasses.replace(cfg, controller=dataclasses.replace(c, kind="ibvs", latency_compensation="smith"))
         lam, best = propose_gain(model_from_config(ibvs),
