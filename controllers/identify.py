@@ -46,3 +46,80 @@ def identify_sim_backlash(plant_cfg, axis: int = 0, amplitude_rad: float = 0.3,
 
     u, y = run_sweep(move, measure, sweep_profile(amplitude_rad, cycles=2, points_per_leg=30))
     return identify_backlash(u, y)
+
+
+def identify_backlash_in_loop(driver, source, tracker, clock, *, axis: int, focal_px: float,
+                              centre_px: tuple[float, float], amplitude_rad: float = 0.3,
+                              points_per_leg: int = 20, settle_s: float = 0.15,
+                              latency_hint_s: float = 0.0, timeout_s: float = 2.0) -> BacklashEstimate:
+    """Identify the play of knob ``axis`` with the camera as the sensor: sweep the knob
+    through ``driver``, and after each point wait until a frame captured after the motors
+    settled arrives from ``source``; the locked ``tracker`` gives the target's image position,
+    whose angle (atan(offset / f)) is the response. The target must be static (a board or
+    a mark on the mucosa). ``latency_hint_s`` (the camera's latency, if known) skips the
+    frames that cannot show the settled knob yet. The same objects run the real scope (a ``MonotonicClock``) and
+    the virtual one (a ``SimClock``); the other motors hold where they are."""
+    import math
+
+    from endolock.types import MotorSetpoints
+
+    start = list(driver.read().positions_rad)
+    row = 1 if axis == 0 else 0  # up/down moves the image vertically, left/right horizontally
+
+    def move(q: float) -> None:
+        goals = list(start)
+        goals[axis] = start[axis] + q
+        driver.write(MotorSetpoints(tuple(goals), clock.now_ns()))
+        move.settled_ns = clock.now_ns() + round(settle_s * 1e9)
+
+    def measure() -> float:
+        deadline = move.settled_ns + round(timeout_s * 1e9)
+        clock.sleep_until(move.settled_ns + round(latency_hint_s * 1e9))
+        while True:
+            frame = source.read()
+            if frame is not None:
+                obs = tracker.update(frame)
+                if frame.t_capture_ns >= move.settled_ns:
+                    if not obs.usable:
+                        raise ValueError(f"the tracker lost the target during the sweep ({obs.status})")
+                    offset = (obs.y_px - centre_px[1]) if row else (obs.x_px - centre_px[0])
+                    return math.atan2(offset, focal_px)
+            if clock.now_ns() > deadline:
+                raise ValueError("no frame arrived after the knob settled")
+            clock.sleep_until(clock.now_ns() + 5_000_000)
+
+    u, y = run_sweep(move, measure, sweep_profile(amplitude_rad, cycles=2, points_per_leg=points_per_leg))
+    move(0.0)
+    return identify_backlash(u, y)
+
+
+def identify_virtual_scope(cfg, axis: int, tracker: str | None = None,
+                           points_per_leg: int = 20) -> BacklashEstimate:
+    """``identify_backlash_in_loop`` on the built-in virtual endoscope, with the configured
+    tracker (default) following a static target at the image centre."""
+    import dataclasses
+
+    from endolock.service import build
+    from endolock.vision.trackers import make_tracker
+
+    scene = dataclasses.replace(cfg.hil.scene, motion="static", target_offset_px=(0.0, 0.0))
+    cfg = dataclasses.replace(cfg, hil=dataclasses.replace(cfg.hil, scene=scene))
+    asm = build(cfg, realtime=False, drives="sim")
+    try:
+        scope, clock, source = asm.scope, asm.clock, asm.system.source
+        driver = asm.system.driver
+        driver.enable()
+        trk = make_tracker(tracker or cfg.vision.tracker)
+        frame = None
+        while frame is None:
+            clock.sleep_until(clock.now_ns() + 5_000_000)
+            frame = source.read()
+        x, y = scope.target_px(frame.t_capture_ns)
+        trk.init(frame, x, y, scope.target_radius_px(frame.t_capture_ns))
+        cam = cfg.hil.camera
+        return identify_backlash_in_loop(driver, source, trk, clock, axis=axis, focal_px=cam.focal_px,
+                                         centre_px=(cam.width / 2, cam.height / 2),
+                                         latency_hint_s=cam.latency_frames / cam.fps,
+                                         points_per_leg=points_per_leg)
+    finally:
+        asm.close()

@@ -104,3 +104,14 @@ def test_identification_in_the_simulated_plant():
         est = identify_sim_backlash(cfg, axis=1, noise_rad=1e-4)
         assert est.width == pytest.approx(width, abs=0.004)
         assert est.gain == pytest.approx(cfg.bend_per_motor, rel=0.02)
+
+
+def test_identification_with_the_camera_through_the_drives():
+    from endolock.controllers.identify import identify_virtual_scope
+
+    from endolock.config import default_config
+
+    cfg = default_config()
+    est = identify_virtual_scope(cfg, axis=1, points_per_leg=12)  # the template tracker measures
+    assert est.width == pytest.approx(cfg.hil.plant.backlash_rad, abs=0.002)
+    assert abs(est.gain) == pytest.approx(0.5 * (1 + 30.0 / 80.0), rel=0.03)  # r/d · (1 + L/2Z)

@@ -84,15 +84,13 @@ def run(args) -> int:
         print(f"  measured     virtual endoscope: overshoot {mm['overshoot_pct']:.2f} %, rise {_fmt(mm['rise_s'], ' s')}, "
               f"settling {_fmt(mm['settling_s'], ' s')}, final error {mm['final_error_px']:.2f} px")
     if args.identify:
-        from endolock.controllers.identify import identify_sim_backlash
+        from endolock.controllers.identify import identify_virtual_scope
 
-        widths = []
-        for axis in (0, 1):
-            est = identify_sim_backlash(cfg.hil.plant, axis=axis, noise_rad=2e-4, seed=axis)
-            widths.append(est.width)
+        widths = [identify_virtual_scope(cfg, axis).width for axis in (0, 1)]
         out["identified_backlash_rad"] = widths
-        print(f"  backlash     identified {widths[0]:.4f}, {widths[1]:.4f} rad ({math.degrees(widths[0]):.2f}°, "
-              f"{math.degrees(widths[1]):.2f}°): backlash_rad = [{widths[0]:.4f}, {widths[1]:.4f}]")
+        print(f"  backlash     knob sweeps through the drives, the tracker on a static target: "
+              f"{widths[0]:.4f}, {widths[1]:.4f} rad ({math.degrees(widths[0]):.2f}°, {math.degrees(widths[1]):.2f}°)"
+              f" -> backlash_rad = [{widths[0]:.4f}, {widths[1]:.4f}]")
     if args.plot:
         _plot(args.plot, model, args.step_px, args.band_px, measured)
         print(f"  plot         {args.plot}")
