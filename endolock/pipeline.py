@@ -131,7 +131,7 @@ class LockSystem:
             if fresh is not None:
                 obs_dt = dt_s if self._last_obs_ns is None else max(1e-6, (t_ns - self._last_obs_ns) / 1e9)
                 self._last_obs_ns = t_ns
-                demand = self.chain.control(fresh, obs_dt)
+                demand = self.chain.control(fresh, obs_dt, t_ns)
                 wanted = self.chain.kinematics(demand, obs_dt)
             else:
                 wanted = None
@@ -143,6 +143,8 @@ class LockSystem:
             self.driver.disable()
         elif verdict.holding:
             self.chain.reset(self.state)  # resume bumpless from where the motors are
+        elif wanted is not None and hasattr(self.chain, "applied"):
+            self.chain.applied(verdict.setpoints)  # a limit may have clipped the goals
 
     def _lock_from_operator(self, frame: Frame, cmd: Lock) -> None:
         self._pending_lock = None

@@ -37,6 +37,9 @@ def run(args) -> int:
     from endolock.service import build
 
     cfg = load_config(args.config)
+    from endolock.controllers.tuning import check_deployment
+
+    check_deployment(cfg)  # an unstable loop or limits beyond the kinematics: exit 2, one line
     target = parse_target(args.target) if args.target else None
     if args.seconds is not None and args.seconds < 0:
         raise UserError(f"--seconds {args.seconds}: expected 0 (until stopped) or a positive number")
