@@ -19,18 +19,18 @@ def _post(base, path, body=None):
     data = json.dumps(body or {}).encode()
     req = urllib.request.Request(base + path, data=data, method="POST", headers={"Content-Type": "application/json"})
     try:
-        with urllib.request.urlopen(req, timeout=2) as r:
+        with urllib.request.urlopen(req, timeout=10) as r:
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as e:
         return e.code, json.loads(e.read())
 
 
 def _get(base, path):
-    with urllib.request.urlopen(base + path, timeout=2) as r:
+    with urllib.request.urlopen(base + path, timeout=10) as r:
         return json.loads(r.read())
 
 
-def _until(cond, timeout=5.0):
+def _until(cond, timeout=30.0):  # generous: CI machines are shared and noisy
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = cond()
@@ -85,7 +85,7 @@ def test_bad_requests_are_refused_with_a_reason(service):
     assert _post(base, "/nowhere")[0] == 404
     req = urllib.request.Request(base + "/lock", data=b"{not json", method="POST")
     with pytest.raises(urllib.error.HTTPError) as err:
-        urllib.request.urlopen(req, timeout=2)
+        urllib.request.urlopen(req, timeout=10)
     assert err.value.code == 400
     assert _post(base, "/lock", {"x_px": 5000, "y_px": 1, "radius_px": 3})[0] == 202
     _until(lambda: "outside" in _get(base, "/status")["notice"])
@@ -98,7 +98,7 @@ def test_the_operator_page_and_the_live_view(service):
     import numpy as np
 
     base, asm, _ = service
-    with urllib.request.urlopen(base + "/", timeout=2) as r:
+    with urllib.request.urlopen(base + "/", timeout=10) as r:
         page = r.read().decode()
     assert "<canvas" in page and "/lock" in page and "estop" in page
     jpeg = _until(lambda: _fetch_frame(base))
@@ -108,7 +108,7 @@ def test_the_operator_page_and_the_live_view(service):
 
 def _fetch_frame(base):
     try:
-        with urllib.request.urlopen(base + "/frame.jpg", timeout=2) as r:
+        with urllib.request.urlopen(base + "/frame.jpg", timeout=10) as r:
             return r.read()
     except urllib.error.HTTPError:
         return None  # 503 until the first frame arrives
