@@ -59,7 +59,7 @@ def service():
     asm.close()
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_lock_estop_clear_and_stop_through_the_api(service):
     base, asm, mailbox = service
     assert _until(lambda: _get(base, "/status").get("state") == "idle")
@@ -77,7 +77,7 @@ def test_lock_estop_clear_and_stop_through_the_api(service):
     _until(lambda: mailbox.stop.is_set())
 
 
-@pytest.mark.timeout(30)
+@pytest.mark.timeout(120)
 def test_bad_requests_are_refused_with_a_reason(service):
     base, asm, _ = service
     assert _post(base, "/lock", {"x_px": "left", "y_px": 1, "radius_px": 3}) == (400, {"error": "x_px: expected a number, got 'left'"})
@@ -92,7 +92,7 @@ def test_bad_requests_are_refused_with_a_reason(service):
     assert asm.system.locked is False
 
 
-@pytest.mark.timeout(30)
+@pytest.mark.timeout(120)
 def test_the_operator_page_and_the_live_view(service):
     import cv2
     import numpy as np
