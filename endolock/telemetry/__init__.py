@@ -1,0 +1,1 @@
+"""Spans, metrics and recordings of the loop."""

@@ -1,0 +1,125 @@
+"""Sparse optical flow as source A measures it: Shi-Tomasi corners in the earlier image,
+pyramidal Lucas-Kanade into the later one, plus a forward-backward check (a vector is kept
+only if tracking it back lands within ``fb_max_px`` of where it started)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    max_corners: int = 200
+    quality: float = 0.005
+    min_distance_px: float = 6.0  # at the working resolution
+    block_size: int = 5
+    window_px: int = 13
+    levels: int = 3
+    iterations: int = 10
+    fb_max_px: float = 0.4  # at the working resolution
+    border_erode_px: int = 6  # keep corners off the black octagon edge
+    downscale: int = 2  # track on a pyrDown'ed image (1 = full resolution); points come back full-res
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def effective_mask(gray: np.ndarray, erode_px: int = 12, level: int = 6) -> np.ndarray:
+    """The scope's effective pixels: not the black border (threshold, then erode so that
+    corners on the border's edge, which do not move with the scene, are left out)."""
+    border = (gray > level).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(1 - border, connectivity=4)
+    h, w = gray.shape
+    mask = np.full((h, w), 255, np.uint8)
+    for i in range(1, n):  # dark regions touching the image edge are the border
+        x, y, bw, bh, _ = stats[i]
+        if x == 0 or y == 0 or x + bw == w or y + bh == h:
+            mask[labels == i] = 0
+    if erode_px > 0:
+        mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * erode_px + 1,) * 2),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return mask
+
+
+@dataclass
+class Prepared:
+    """One frame made ready for tracking: the gray image and the corners to track from.
+    (OpenCV's Python binding takes no prebuilt pyramids, so LK builds them itself.)"""
+
+    gray: np.ndarray
+    corners: np.ndarray  # N×1×2 float32
+
+
+class SparseFlow:
+    """Keeps the last prepared frame so that a stream pays for each frame once."""
+
+    def __init__(self, cfg: FlowConfig | None = None) -> None:
+        self.cfg = cfg or FlowConfig()
+        self._mask: np.ndarray | None = None
+        self._cache: tuple[object, Prepared] | None = None
+
+    def prepare(self, image: np.ndarray, key: object = None) -> Prepared:
+        if key is not None and self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        c = self.cfg
+        gray = to_gray(image)
+        for _ in range(int(np.log2(max(1, c.downscale)))):
+            gray = cv2.pyrDown(gray)
+        if self._mask is None or self._mask.shape != gray.shape:
+            self._mask = effective_mask(gray, c.border_erode_px)
+        corners = cv2.goodFeaturesToTrack(gray, c.max_corners, c.quality, c.min_distance_px,
+                                          mask=self._mask, blockSize=c.block_size)
+        if corners is None:
+            corners = np.zeros((0, 1, 2), np.float32)
+        prep = Prepared(gray, corners.astype(np.float32))
+        if key is not None:
+            self._cache = (key, prep)
+        return prep
+
+    def flow(self, prev: Prepared, cur: Prepared, guess: np.ndarray | None = None,
+             fb_max_px: float | None = None, levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(p0, p1): N×2 float32 full-resolution start and end points of the vectors that
+        passed the forward-backward check. ``guess`` (N×2, full resolution, one per corner)
+        starts LK from a predicted position instead of from no motion."""
+        p0, p1, ok = self.track(prev, cur, guess, fb_max_px, levels)
+        return p0[ok], p1[ok]
+
+    def track(self, prev: Prepared, cur: Prepared, guess: np.ndarray | None = None,
+              fb_max_px: float | None = None, levels: int | None = None):
+        """Every corner of ``prev``: (p0, p1, ok) at full resolution."""
+        c = self.cfg
+        s = float(c.downscale)
+        p0 = prev.corners
+        if len(p0) == 0:
+            empty = np.zeros((0, 2), np.float32)
+            return empty, empty, np.zeros(0, bool)
+        win = (c.window_px, c.window_px)
+        lv = c.levels if levels is None else levels
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c.iterations, 0.01)
+        if guess is None:
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev.gray, cur.gray, p0, None, winSize=win,
+                                                  maxLevel=lv, criteria=crit)
+        else:
+            init = (np.asarray(guess, np.float32) / s).reshape(-1, 1, 2).copy()
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev.gray, cur.gray, p0, init, winSize=win,
+                                                  maxLevel=lv, criteria=crit,
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(cur.gray, prev.gray, p1, p0.copy(), winSize=win,
+                                                maxLevel=lv, criteria=crit,
+                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < (c.fb_max_px if fb_max_px is None else fb_max_px))
+        h, w = cur.gray.shape
+        q = p1.reshape(-1, 2)
+        ok &= (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+        # pyrDown's pixel i is centred on the source's pixel 2i
+        return p0.reshape(-1, 2) * s, q * s, ok
+
+
+def frame_key(frame) -> tuple:
+    """Identity of a Frame for the cache: the same object seen as 'frame' then 'prev'."""
+    return (id(frame.image), frame.seq, frame.t_capture_ns)

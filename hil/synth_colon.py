@@ -1,0 +1,49 @@
+"""`endolock synth colon`: a camera moving inside a colon-like tube, exact poses.
+
+Writes ``frames/000000.png ...``, ``poses.tum`` (camera-to-world, the first frame's pose
+as the tube defines it, metres) and ``camera.yaml``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+HELP = "camera inside a colon-like tube: frames, poses.tum, camera.yaml"
+FPS = 25.0
+
+
+def add_arguments(parser) -> None:
+    from endolock.hil.trajectories import NAMES
+
+    parser.add_argument("--trajectory", required=True, choices=NAMES, help="which camera path")
+    parser.add_argument("--frames", type=int, help="number of steps (default: the trajectory's own)")
+    parser.add_argument("--seed", type=int, default=0, help="texture and trajectory seed")
+    parser.add_argument("--fisheye", action="store_true", help="fisheye lens instead of pinhole")
+
+
+def run(args) -> int:
+    from endolock.errors import UserError
+
+    if args.frames is not None and args.frames < 1:
+        raise UserError(f"--frames {args.frames}: expected at least 1 step")
+    write_sequence(Path(args.out), args.trajectory, args.frames, args.seed, args.fisheye)
+    return 0
+
+
+def write_sequence(out: Path, trajectory: str, frames: int | None = None, seed: int = 0,
+                   fisheye: bool = False) -> None:
+    import cv2
+
+    from endolock.calibration import save_calibration
+    from endolock.hil.colon import ColonRenderer, ColonTube, default_camera
+    from endolock.hil.trajectories import make
+    from endolock.tum import write_tum
+
+    traj = make(trajectory, frames, seed)
+    cal = default_camera(fisheye)
+    renderer = ColonRenderer(ColonTube(traj.geometry, seed), cal, seed=seed)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    for k, pose in enumerate(traj.poses):
+        cv2.imwrite(str(out / "frames" / f"{k:06d}.png"), renderer.render(pose))
+    write_tum(out / "poses.tum", [k / FPS for k in range(len(traj.poses))], traj.poses)
+    save_calibration(out / "camera.yaml", cal)
