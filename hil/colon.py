@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from endolock.hil.scene import mucosa_texture, octagon_mask
 
 from endolock.calibration import CameraCalibration, pinhole
-from endolock.hil.scene import mucosa_texture, octagon_mask
 
 MM_PER_TEXEL = 0.12
 NEWTON = 6  # enough for the folds to converge to < 0.02 grey levels

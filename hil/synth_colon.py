@@ -33,10 +33,10 @@ def run(args) -> int:
 def write_sequence(out: Path, trajectory: str, frames: int | None = None, seed: int = 0,
                    fisheye: bool = False) -> None:
     import cv2
-
-    from endolock.calibration import save_calibration
     from endolock.hil.colon import ColonRenderer, ColonTube, default_camera
     from endolock.hil.trajectories import make
+
+    from endolock.calibration import save_calibration
     from endolock.tum import write_tum
 
     traj = make(trajectory, frames, seed)

@@ -21,9 +21,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from endolock.hil.colon import BENT, STRAIGHT, TubeGeometry, centre_pose
+from scipy.spatial.transform import Rotation
 
 DEG = math.pi / 180
 NAMES = ("train", "test", "outback", "insertion")

@@ -77,7 +77,7 @@ class TubePoseEstimator:
 
     def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = 29.3,
                  flow: FlowConfig | None = None, iterations: int = 12, huber_px: float = 1.0,
-                 loose_fb_px: float = 0.7, refine_passes: int = 1, refine_levels: int = 2) -> None:
+                 loose_fb_px: float = 0.7, refine_passes: int = 2, refine_levels: int = 2) -> None:
         self.cal = calibration
         self.radius = lumen_radius_mm
         self.flow = SparseFlow(flow)
@@ -98,10 +98,12 @@ class TubePoseEstimator:
         b = self.flow.prepare(frame.image, frame_key(frame))
         p0, p1, ok = self.flow.track(a, b, fb_max_px=self.loose_fb_px)
         t_ns = frame.t_capture_ns
-        if ok.sum() < 12:
+        if len(p0) < 12:
             return self._none(t_ns)
         n0_all = undistort_normalised(p0, self.cal)
         b0_all = bearings(n0_all)
+        if ok.sum() < 12:
+            return self._none(t_ns)
         n1 = undistort_normalised(p1[ok], self.cal)
         R_base = rotation_only(b0_all[ok], bearings(n1)).T
         p, r, cost = self._solve(np.zeros(10), R_base, b0_all[ok], n1)
@@ -161,6 +163,7 @@ class TubePoseEstimator:
         n_data = 2 * len(b0)
         r = full(p[None])[0]
         cost = float("inf")
+        self._last_cost = float("inf")
         for _ in range(self.iterations):
             probes = np.repeat(p[None], 11, axis=0)
             probes[1:] += np.eye(10) * eps
@@ -186,4 +189,7 @@ class TubePoseEstimator:
                 mu *= 4
             if not improved or np.abs(step).max() < 1e-7:
                 break
+            if self._last_cost - cost < 1e-4 * cost:
+                break  # converged: the cost no longer moves
+            self._last_cost = cost
         return p, r[:n_data], cost

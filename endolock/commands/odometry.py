@@ -1,0 +1,80 @@
+"""`endolock odometry SOURCE [--calib FILE] [--model FILE] [--estimator NAME] --out FILE.tum`:
+frame-to-frame pose changes chained into a trajectory, one TUM line per frame after the
+first (`timestamp tx ty tz qx qy qz qw`, metres, unit quaternion; the first frame is the
+origin), readable by `evo_ape tum` / `evo_traj tum`."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from endolock.errors import UserError
+
+ESTIMATORS = ("default", "geometric", "seed000-grid", "seed000-lumen")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("odometry", help="camera trajectory (TUM) from frame-to-frame pose changes")
+    p.add_argument("source", help="video file, image folder (or a `synth colon` folder), or V4L2 device")
+    p.add_argument("--calib", type=Path, help="camera.yaml (default: camera.yaml beside the frames)")
+    p.add_argument("--model", type=Path, help="ONNX model for the seed000-* estimators (default: packaged)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default="default")
+    p.add_argument("--lumen-radius", type=float, help="lumen radius in mm for default/geometric (default 29.3)")
+    p.add_argument("--out", required=True, type=Path, help="TUM file to write")
+    p.set_defaults(func=run)
+
+
+def _frames_and_calib(source: str, calib: Path | None) -> tuple[str, Path | None]:
+    path = Path(source)
+    if path.is_dir() and (path / "frames").is_dir():
+        frames = str(path / "frames")
+        guess = path / "camera.yaml"
+    else:
+        frames = source
+        guess = (path if path.is_dir() else path.parent) / "camera.yaml"
+        if not guess.is_file():
+            guess = path.parent / "camera.yaml"
+    if calib is not None:
+        return frames, calib
+    return frames, guess if guess.is_file() else None
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from endolock.calibration import load_calibration, pinhole
+    from endolock.capture import open_source
+    from endolock.tum import delta_matrix, write_tum
+    from endolock.vision.pose import make_pose_estimator
+
+    if args.lumen_radius is not None and not args.lumen_radius > 0:
+        raise UserError(f"--lumen-radius {args.lumen_radius}: expected a positive length in mm")
+    frames_spec, calib_path = _frames_and_calib(args.source, args.calib)
+    stamps, poses = [], []
+    with open_source(frames_spec) as src:
+        it = iter(src)
+        prev = next(it, None)
+        if prev is None:
+            raise UserError(f"source {args.source}: no frames; a pose change needs at least 2")
+        h, w = prev.image.shape[:2]
+        if calib_path is None:
+            cal = pinhole(w, h, 0.535 * w)
+            print(f"endolock: no calibration given or found; assuming a pinhole with f = {0.535 * w:.0f} px",
+                  file=sys.stderr)
+        else:
+            cal = load_calibration(calib_path)
+        cal.check_size(w, h, f"frames of {args.source}")
+        est = make_pose_estimator(args.estimator, cal, args.model, args.lumen_radius)
+        pose = np.eye(4)
+        for frame in it:
+            d = est.estimate(prev, frame)
+            pose = pose @ delta_matrix(d.t_mm, d.r_rad)
+            stamps.append(frame.t_capture_ns / 1e9)
+            poses.append(pose)
+            prev = frame
+    if not poses:
+        raise UserError(f"source {args.source}: 1 frame; a pose change needs at least 2")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_tum(args.out, stamps, poses)
+    print(f"wrote {args.out}: {len(poses)} poses ({args.estimator})")
+    return 0

@@ -1,0 +1,60 @@
+"""One way to get a frame-to-frame pose estimator by name.
+
+- ``default``: the tube-model estimator (metric, no training; ``pose_tube``);
+- ``geometric``: essential matrix + scale from the lumen radius or kinematics (``pose_geometric``);
+- ``seed000-grid`` / ``seed000-lumen``: source A's MLP on the grid / lumen descriptor
+  (``pose_learned``; the packaged model unless ``model_path`` is given).
+
+Every estimator has ``estimate(prev_frame, frame) -> PoseDelta`` (earlier camera frame,
+mm and rotation vector) and checks the frame size against the calibration.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from endolock.calibration import CameraCalibration
+from endolock.errors import UserError
+from endolock.types import PoseDelta
+
+NAMES = ("default", "geometric", "seed000-grid", "seed000-lumen")
+
+
+class _SizeChecked:
+    """Checks the first frame against the calibration (a calibration for another
+    resolution would silently give wrong rays), then delegates."""
+
+    def __init__(self, inner, calibration: CameraCalibration) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.cal = calibration
+        self._checked = False
+
+    def estimate(self, prev, frame) -> PoseDelta:
+        if not self._checked:
+            h, w = frame.image.shape[:2]
+            self.cal.check_size(w, h)
+            self._checked = True
+        return self.inner.estimate(prev, frame)
+
+
+def make_pose_estimator(name: str, calibration: CameraCalibration, model_path: str | Path | None = None,
+                        lumen_radius_mm: float | None = None):
+    if name == "default":
+        from endolock.vision.pose_tube import TubePoseEstimator
+
+        kw = {} if lumen_radius_mm is None else {"lumen_radius_mm": lumen_radius_mm}
+        inner = TubePoseEstimator(calibration, **kw)
+    elif name == "geometric":
+        from endolock.vision.pose_geometric import GeometricPoseEstimator
+
+        inner = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm or 29.3)
+    elif name in ("seed000-grid", "seed000-lumen"):
+        from endolock.vision.pose_learned import LearnedPoseEstimator
+
+        inner = LearnedPoseEstimator(calibration, name.split("-")[1], model_path)
+    else:
+        raise UserError(f"estimator {name!r}: expected one of {', '.join(NAMES)}")
+    if model_path is not None and name in ("default", "geometric"):
+        raise UserError(f"--model is for the learned estimators (seed000-grid, seed000-lumen), not {name}")
+    return _SizeChecked(inner, calibration)
