@@ -3,9 +3,10 @@ import math
 import cv2
 import numpy as np
 import pytest
-from endolock.calibration import pinhole
 from endolock.hil.colon import BENT, STRAIGHT, ColonRenderer, ColonTube, default_camera
 from endolock.hil.trajectories import make, relative, table1_steps
+
+from endolock.calibration import pinhole
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+
 from endolock.vision.descriptors import grid_descriptor, lumen_descriptor, lumen_regions
 
 

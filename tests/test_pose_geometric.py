@@ -5,10 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from endolock.calibration import pinhole
 from endolock.vision.pose_geometric import GeometricPoseEstimator, cylinder_radius
 from endolock.vision.pose_tube import TubePoseEstimator
-from scipy.spatial.transform import Rotation
 
 CAL = pinhole(640, 480, 342.0)
 RADIUS = 30.0

@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from endolock.errors import UserError
 from endolock.tum import compose, delta_matrix, read_tum, relative, write_tum
-from scipy.spatial.transform import Rotation
 
 
 def random_pose(rng):

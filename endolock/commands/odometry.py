@@ -5,6 +5,7 @@ origin), readable by `evo_ape tum` / `evo_traj tum`."""
 
 from __future__ import annotations
 
+import itertools
 import sys
 from pathlib import Path
 
@@ -53,9 +54,10 @@ def run(args) -> int:
     stamps, poses = [], []
     with open_source(frames_spec) as src:
         it = iter(src)
-        prev = next(it, None)
-        if prev is None:
-            raise UserError(f"source {args.source}: no frames; a pose change needs at least 2")
+        prev, second = next(it, None), next(it, None)
+        if second is None:
+            n = 0 if prev is None else 1
+            raise UserError(f"source {args.source}: {n} frame(s); a pose change needs at least 2")
         h, w = prev.image.shape[:2]
         if calib_path is None:
             cal = pinhole(w, h, 0.535 * w)
@@ -66,14 +68,12 @@ def run(args) -> int:
         cal.check_size(w, h, f"frames of {args.source}")
         est = make_pose_estimator(args.estimator, cal, args.model, args.lumen_radius)
         pose = np.eye(4)
-        for frame in it:
+        for frame in itertools.chain([second], it):
             d = est.estimate(prev, frame)
             pose = pose @ delta_matrix(d.t_mm, d.r_rad)
             stamps.append(frame.t_capture_ns / 1e9)
             poses.append(pose)
             prev = frame
-    if not poses:
-        raise UserError(f"source {args.source}: 1 frame; a pose change needs at least 2")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_tum(args.out, stamps, poses)
     print(f"wrote {args.out}: {len(poses)} poses ({args.estimator})")
