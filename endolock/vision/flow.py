@@ -22,10 +22,24 @@ class FlowConfig:
     fb_max_px: float = 0.4  # at the working resolution
     border_erode_px: int = 6  # keep corners off the black octagon edge
     downscale: int = 2  # track on a pyrDown'ed image (1 = full resolution); points come back full-res
+    normalise_px: int = 40  # radius of the illumination normalisation (0 = off), see normalise()
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def normalise(gray: np.ndarray, radius: int) -> np.ndarray:
+    """Illumination normalisation: the image divided by its local mean.
+
+    The light sits at the lens, so a wall point's brightness goes with 1/distance²: a 5 mm
+    step towards a wall 20 mm away brightens it by half, which breaks LK's brightness
+    constancy (most corners then fail the forward-backward check). Dividing by a wide local
+    mean takes that slowly varying gain out and keeps the texture at every pyramid level
+    (a high-pass would empty the coarse levels that large steps need)."""
+    f = gray.astype(np.float32)
+    k = (2 * radius + 1, 2 * radius + 1)
+    return np.clip(96.0 * f / (cv2.blur(f, k) + 6.0), 0, 255).astype(np.uint8)
 
 
 def effective_mask(gray: np.ndarray, erode_px: int = 12, level: int = 6) -> np.ndarray:
@@ -73,6 +87,8 @@ class SparseFlow:
             self._mask = effective_mask(gray, c.border_erode_px)
         corners = cv2.goodFeaturesToTrack(gray, c.max_corners, c.quality, c.min_distance_px,
                                           mask=self._mask, blockSize=c.block_size)
+        if c.normalise_px > 0:
+            gray = normalise(gray, c.normalise_px)
         if corners is None:
             corners = np.zeros((0, 1, 2), np.float32)
         prep = Prepared(gray, corners.astype(np.float32))
