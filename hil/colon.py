@@ -37,6 +37,14 @@ class TubeGeometry:
     length_mm: float = 420.0  # texture length; z from -60 mm to length - 60 mm
     z0_mm: float = -60.0
 
+    @property
+    def mean_radius_mm(self) -> float:
+        """The wall's mean radius (what a 'known lumen radius' would be measured as):
+        folds narrow it by fold_depth·R·0.75 (mean of the taeniae factor) over a fraction
+        √π·w/S of the length (mean of the Gaussian bump)."""
+        bump = math.sqrt(math.pi) * self.fold_width_mm / self.fold_spacing_mm
+        return self.radius_mm * (1 - self.fold_depth * 0.75 * bump)
+
 
 STRAIGHT = TubeGeometry()
 BENT = TubeGeometry(bend_mm=28.0)

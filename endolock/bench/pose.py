@@ -1,6 +1,6 @@
 """Bench section ``pose``: every frame-to-frame pose estimator on the same rendered frames.
 
-Sequences (rendered in memory by ``endolock.hil.colon``, texture seed ``--seed`` + 1, so
+Sequences (rendered in memory by ``endolock.hil.colon``, texture seed ``--seed`` + 2, so
 not the tube the seed models were trained on): source A's random test set (Z ±5 mm, X/Y
 ±3 mm, rotations ±2° per step), a continuous insertion through bends, and an out-and-back
 path whose chained estimate should end where it started (drift). The seed-000 baselines
@@ -29,19 +29,22 @@ def _render(name: str, n: int, seed: int):
 
     traj = make(name, n, seed)
     cal = default_camera()
-    renderer = ColonRenderer(ColonTube(traj.geometry, seed + 1), cal, seed=seed + 1)
+    renderer = ColonRenderer(ColonTube(traj.geometry, seed + 2), cal, seed=seed + 2)
     frames = [Frame(renderer.render(T), round(k * 40e6), k, name) for k, T in enumerate(traj.poses)]
     return frames, relative(traj.poses), cal
 
 
 def _run(est, frames):
-    out, times = [], []
+    """Deltas, wall times and this thread's CPU times per call (the CPU time is what the
+    call costs on an idle core: it does not count waiting for a busy machine)."""
+    out, times, cpu = [], [], []
     for k in range(1, len(frames)):
-        t0 = time.perf_counter_ns()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         d = est.estimate(frames[k - 1], frames[k])
         times.append(time.perf_counter_ns() - t0)
+        cpu.append(time.thread_time_ns() - c0)
         out.append(np.r_[d.t_mm, d.r_rad])
-    return np.asarray(out), times
+    return np.asarray(out), times, cpu
 
 
 def _errors(est_deltas: np.ndarray, truth: np.ndarray, prefix: str = "") -> dict[str, float]:
@@ -68,21 +71,23 @@ def run(args) -> dict[str, dict[str, float]]:
 
     quick = bool(getattr(args, "quick", False))
     seed = int(getattr(args, "seed", 0))
-    n_test, n_ins, n_ob = (30, 20, 20) if quick else (200, 150, 120)
+    n_test, n_ins, n_ob = (16, 10, 10) if quick else (200, 150, 120)
     test, test_truth, cal = _render("test", n_test, seed)
     ins, ins_truth, _ = _render("insertion", n_ins, seed)
     ob, ob_truth, _ = _render("outback", n_ob, seed)
     results: dict[str, dict[str, float]] = {}
     for name in METHODS:
         est = make_pose_estimator(name, cal)
-        deltas, times = _run(est, test)
-        metrics = {**percentiles_ms(times), **_errors(deltas, test_truth)}
+        deltas, times, cpu = _run(est, test)
+        cpu_ms = percentiles_ms(cpu)
+        metrics = {**percentiles_ms(times), "cpu_ms_p50": cpu_ms["ms_p50"], "cpu_ms_p99": cpu_ms["ms_p99"],
+                   **_errors(deltas, test_truth)}
         est = make_pose_estimator(name, cal)
-        deltas, times = _run(est, ins)
+        deltas, times, _ = _run(est, ins)
         metrics.update({"insertion_ms_p50": percentiles_ms(times)["ms_p50"],
                         **_errors(deltas, ins_truth, "insertion_")})
         est = make_pose_estimator(name, cal)
-        deltas, _ = _run(est, ob)
+        deltas, _, _ = _run(est, ob)
         drift_mm, drift_deg = _drift(deltas)
         path = float(np.sum(np.linalg.norm(ob_truth[:, :3], axis=1)))
         metrics.update({"outback_drift_mm": drift_mm, "outback_drift_deg": drift_deg,

@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("--calib", type=Path, help="camera.yaml (default: camera.yaml beside the frames)")
     p.add_argument("--model", type=Path, help="ONNX model for the seed000-* estimators (default: packaged)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="default")
-    p.add_argument("--lumen-radius", type=float, help="lumen radius in mm for default/geometric (default 29.3)")
+    p.add_argument("--lumen-radius", type=float, help="lumen radius in mm for default/geometric (default 29.65, the synthetic colon)")
     p.add_argument("--out", required=True, type=Path, help="TUM file to write")
     p.set_defaults(func=run)
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from endolock.calibration import CameraCalibration
 from endolock.errors import UserError
 from endolock.types import PoseDelta
+from endolock.vision.pose_tube import DEFAULT_LUMEN_RADIUS_MM
 
 NAMES = ("default", "geometric", "seed000-grid", "seed000-lumen")
 
@@ -48,7 +49,7 @@ def make_pose_estimator(name: str, calibration: CameraCalibration, model_path: s
     elif name == "geometric":
         from endolock.vision.pose_geometric import GeometricPoseEstimator
 
-        inner = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm or 29.3)
+        inner = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm or DEFAULT_LUMEN_RADIUS_MM)
     elif name in ("seed000-grid", "seed000-lumen"):
         from endolock.vision.pose_learned import LearnedPoseEstimator
 

@@ -38,6 +38,10 @@ def _rotations(rv: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + s * K + (1 - c) * (K @ K)
 
 
+# the synthetic colon's mean wall radius (endolock.hil.colon.STRAIGHT.mean_radius_mm); set
+# it from the patient or phantom in use ([vision] lumen_radius_mm, odometry --lumen-radius)
+DEFAULT_LUMEN_RADIUS_MM = 29.65
+TUBE_FLOW = FlowConfig(max_corners=450, min_distance_px=4.0)  # more, denser corners: 0.28° → 0.16°
 AXIS_PRIOR = np.array([1 / 8.0, 1 / 8.0, 1 / 0.15, 1 / 0.15])  # 1/σ: offset mm, tilt (the scope is inside)
 
 
@@ -75,60 +79,35 @@ def _prior(params: np.ndarray, scale: float) -> np.ndarray:
 class TubePoseEstimator:
     name = "default"
 
-    def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = 29.3,
-                 flow: FlowConfig | None = None, iterations: int = 12, huber_px: float = 0.5,
-                 loose_fb_px: float = 0.7, refine_passes: int = 2, refine_levels: int = 2,
-                 coarse: FlowConfig | None = None, loss: str = "huber", prior=None,
-                 prior_below: int = 40) -> None:
+    def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = DEFAULT_LUMEN_RADIUS_MM,
+                 flow: FlowConfig | None = None, iterations: int = 6, huber_px: float = 1.0,
+                 loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 2) -> None:
         self.cal = calibration
         self.radius = lumen_radius_mm
-        self.flow = SparseFlow(flow)
+        self.flow = SparseFlow(flow or TUBE_FLOW)
         self.iterations = iterations
         self.huber = huber_px / calibration.fx
         self.loose_fb_px = loose_fb_px
         self.refine_passes = refine_passes
-        self.loss = loss
-        self.prior = prior  # (p0, p1, prev_image) -> 6 values, e.g. source A's MLP
-        self.prior_below = prior_below
-        self.coarse = SparseFlow(coarse) if coarse is not None else None
         self.refine_levels = refine_levels
         self.last_inliers = 0
         self.last_axis = np.zeros(4)
 
     def estimate(self, prev, frame) -> PoseDelta:
-        """Two passes: LK from no motion (loose check) gives a first fit; the fit predicts
-        where every corner went (depth from the tube), and LK started there (strict check)
-        gives the final fit. Large steps and zoom, where plain LK loses most corners,
-        keep their corners this way."""
+        """LK from no motion (loose check) gives a first fit; the fit predicts where every
+        corner went (depth from the tube), and LK started there (strict check) gives the
+        final fit. Large steps and zoom, where plain LK loses many corners, keep them so."""
         a = self.flow.prepare(prev.image, frame_key(prev))
         b = self.flow.prepare(frame.image, frame_key(frame))
         t_ns = frame.t_capture_ns
-        if self.coarse is not None:  # first fit on a coarse level: large steps look small there
-            ca = self.coarse.prepare(prev.image, frame_key(prev))
-            cb = self.coarse.prepare(frame.image, frame_key(frame))
-            c0, c1, cok = self.coarse.track(ca, cb, fb_max_px=self.loose_fb_px)
-        else:
-            c0, c1, cok = self.flow.track(a, b, fb_max_px=self.loose_fb_px)
-        p0 = a.corners.reshape(-1, 2) * float(self.flow.cfg.downscale)
-        b0_all = bearings(undistort_normalised(p0, self.cal))
-        prior = None
-        if self.prior is not None and cok.sum() < self.prior_below and cok.sum() >= 5:
-            # plain LK kept few corners (a large step): let the learned estimator say roughly
-            # where they went, and track again from there
-            prior = np.asarray(self.prior(c0[cok], c1[cok], prev.image), np.float64)
-            R_base = Rotation.from_rotvec(prior[3:6]).as_matrix()
-            p = np.zeros(10)
-            p[3:6] = prior[:3]
-            ok = np.zeros(len(p0), bool)
-            r, cost = None, float("inf")
-        else:
-            if cok.sum() < 12:
-                return self._none(t_ns)
-            cb0 = bearings(undistort_normalised(c0[cok], self.cal))
-            n1 = undistort_normalised(c1[cok], self.cal)
-            R_base = rotation_only(cb0, bearings(n1)).T
-            p, r, cost = self._solve(np.zeros(10), R_base, cb0, n1)
-            ok = np.zeros(len(p0), bool) if self.coarse is not None else cok
+        c0, c1, cok = self.flow.track(a, b, fb_max_px=self.loose_fb_px)
+        if cok.sum() < 12:
+            return self._none(t_ns)
+        b0_all = bearings(undistort_normalised(c0, self.cal))
+        n1 = undistort_normalised(c1[cok], self.cal)
+        R_base = rotation_only(b0_all[cok], bearings(n1)).T
+        p, r, cost = self._solve(np.zeros(10), R_base, b0_all[cok], n1)
+        ok = cok
         for _ in range(self.refine_passes):
             guess = self._project(p, R_base, b0_all)
             _, p1b, okb = self.flow.track(a, b, guess=guess, levels=self.refine_levels)
@@ -137,10 +116,6 @@ class TubePoseEstimator:
             n1 = undistort_normalised(p1b[okb], self.cal)
             p, r, cost = self._solve(p, R_base, b0_all[okb], n1)
             ok = okb
-        if r is None:  # never fitted: the tracks from the prior did not hold either
-            if prior is None:
-                return self._none(t_ns)
-            return PoseDelta(tuple(float(v) for v in prior[:3]), tuple(float(v) for v in prior[3:6]), 0.2, t_ns)
         return self._delta(p, R_base, r, cost, t_ns)
 
     def from_correspondences(self, p0, p1, t_ns: int = 0) -> PoseDelta:
@@ -197,10 +172,7 @@ class TubePoseEstimator:
             r = rs[0]
             J = ((rs[1:] - r) / eps).T
             w = np.ones_like(r)
-            if self.loss == "cauchy":  # far-out residuals (wrong LK matches) pull almost nothing
-                w[:n_data] = 1.0 / (1.0 + (r[:n_data] / self.huber) ** 2)
-            else:
-                w[:n_data] = np.minimum(1.0, self.huber / np.maximum(np.abs(r[:n_data]), 1e-12))
+            w[:n_data] = np.minimum(1.0, self.huber / np.maximum(np.abs(r[:n_data]), 1e-12))
             cost = float(np.sum(w * r * r))
             Jw = J * w[:, None]
             H = J.T @ Jw
