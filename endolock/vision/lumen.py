@@ -31,7 +31,8 @@ def equalise(gray: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     cdf = np.cumsum(hist)
     if cdf[-1] <= 0:
         return gray.copy()
-    lut = np.clip(np.round(255.0 * (cdf - cdf[0]) / max(cdf[-1] - cdf[0], 1.0)), 0, 255).astype(np.uint8)
+    lo = cdf[cdf > 0][0]  # as cv2.equalizeHist: the darkest present level maps to 0
+    lut = np.clip(np.round(255.0 * (cdf - lo) / max(cdf[-1] - lo, 1.0)), 0, 255).astype(np.uint8)
     return lut[gray]
 
 
