@@ -1,8 +1,9 @@
 import math
 
 import numpy as np
-from endolock.bench.pose import _drift, _errors
 from endolock.hil.colon import STRAIGHT
+
+from endolock.bench.pose import _drift, _errors
 from endolock.vision.pose_tube import DEFAULT_LUMEN_RADIUS_MM
 
 

@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
-from endolock.calibration import pinhole
 from endolock.hil.colon import STRAIGHT, ColonRenderer, ColonTube
-from endolock.vision.lumen import equalise, find_lumen
 from scipy.spatial.transform import Rotation
+
+from endolock.calibration import pinhole
+from endolock.vision.lumen import equalise, find_lumen
 
 W, H = 320, 240
 
