@@ -24,7 +24,12 @@ from scipy.spatial.transform import Rotation
 from endolock.calibration import CameraCalibration
 from endolock.types import PoseDelta
 from endolock.vision.flow import FlowConfig, SparseFlow, frame_key
-from endolock.vision.pose_geometric import bearings, rotation_only, undistort_normalised
+from endolock.vision.pose_geometric import (
+    GeometricPoseEstimator,
+    bearings,
+    rotation_only,
+    undistort_normalised,
+)
 
 
 def _rotations(rv: np.ndarray) -> np.ndarray:
@@ -81,7 +86,9 @@ class TubePoseEstimator:
 
     def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = DEFAULT_LUMEN_RADIUS_MM,
                  flow: FlowConfig | None = None, iterations: int = 6, huber_px: float = 1.0,
-                 loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 2) -> None:
+                 loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 2,
+                 first_fit_points: int = 150, check_essential: bool = True,
+                 essential_gate_deg: float = 1.0) -> None:
         self.cal = calibration
         self.radius = lumen_radius_mm
         self.flow = SparseFlow(flow or TUBE_FLOW)
@@ -89,6 +96,10 @@ class TubePoseEstimator:
         self.huber = huber_px / calibration.fx
         self.loose_fb_px = loose_fb_px
         self.refine_passes = refine_passes
+        self.first_fit_points = first_fit_points
+        self.check_essential = check_essential
+        self.essential_gate_deg = essential_gate_deg
+        self._essential = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm)
         self.refine_levels = refine_levels
         self.last_inliers = 0
         self.last_axis = np.zeros(4)
@@ -104,9 +115,13 @@ class TubePoseEstimator:
         if cok.sum() < 12:
             return self._none(t_ns)
         b0_all = bearings(undistort_normalised(c0, self.cal))
-        n1 = undistort_normalised(c1[cok], self.cal)
-        R_base = rotation_only(b0_all[cok], bearings(n1)).T
-        p, r, cost = self._solve(np.zeros(10), R_base, b0_all[cok], n1)
+        first = np.flatnonzero(cok)
+        first = first[:: max(1, len(first) // self.first_fit_points)]  # the first fit only starts LK
+        n1 = undistort_normalised(c1[first], self.cal)
+        R_base = rotation_only(b0_all[first], bearings(n1)).T
+        p, r, cost = self._solve(np.zeros(10), R_base, b0_all[first], n1)
+        if self.check_essential:
+            p, R_base = self._second_opinion(p, R_base, c0[first], c1[first], b0_all[first], n1)
         ok = cok
         for _ in range(self.refine_passes):
             guess = self._project(p, R_base, b0_all)
@@ -117,6 +132,33 @@ class TubePoseEstimator:
             p, r, cost = self._solve(p, R_base, b0_all[okb], n1)
             ok = okb
         return self._delta(p, R_base, r, cost, t_ns)
+
+    def _second_opinion(self, p, R_base, q0, q1, b0, n1):
+        """Lateral translation and pitch / yaw look alike in a narrow view, and the fit can
+        settle on the wrong mix. The essential matrix has no such local minimum: if its
+        rotation disagrees with the fit by more than ``essential_gate_deg``, fit again from
+        it and keep whichever explains the correspondences better (robust cost)."""
+        d = self._essential.from_correspondences(q0, q1)
+        if d.quality <= 0:
+            return p, R_base
+        R_fit = R_base @ Rotation.from_rotvec(p[:3]).as_matrix()
+        R_e = Rotation.from_rotvec(d.r_rad).as_matrix()
+        if math.degrees(Rotation.from_matrix(R_fit.T @ R_e).magnitude()) < self.essential_gate_deg:
+            return p, R_base
+        p_e = np.zeros(10)
+        length = np.linalg.norm(d.t_mm)
+        t_dir = np.asarray(d.t_mm) / length if length > 0 else np.zeros(3)
+        p_e[3:6] = t_dir * (length if 0 < length < 20 else np.linalg.norm(p[3:6]))
+        p_e, _, _ = self._solve(p_e, R_e, b0, n1)
+        if self._robust_cost(p_e, R_e, b0, n1) < self._robust_cost(p, R_base, b0, n1):
+            return p_e, R_e
+        return p, R_base
+
+    def _robust_cost(self, p, R_base, b0, n1) -> float:
+        r = residuals(p[None], R_base, b0, n1, self.radius)[0]
+        a = np.abs(r)
+        h = self.huber
+        return float(np.sum(np.where(a <= h, 0.5 * a * a, h * (a - 0.5 * h))))
 
     def from_correspondences(self, p0, p1, t_ns: int = 0) -> PoseDelta:
         if len(p0) < 12:
