@@ -128,7 +128,8 @@ class GeometricPoseEstimator:
 
     def __init__(self, calibration: CameraCalibration, scale: str = "lumen",
                  lumen_radius_mm: float = 22.0, flow: FlowConfig | None = None,
-                 ransac_px: float = 1.0, min_parallax_px: float = 0.25) -> None:
+                 ransac_px: float = 1.0, min_parallax_px: float = 0.25,
+                 max_step_mm: float = 10.0) -> None:
         if scale not in SCALES:
             raise ValueError(f"scale {scale!r}: expected one of {', '.join(SCALES)}")
         self.cal = calibration
@@ -137,6 +138,7 @@ class GeometricPoseEstimator:
         self.flow = SparseFlow(flow)
         self.ransac_px = ransac_px
         self.min_parallax_px = min_parallax_px
+        self.max_step_mm = max_step_mm  # a longer 'step' is a failed cylinder fit, not motion
         self.last_inliers = 0
 
     def estimate(self, prev, frame, commanded_t_mm=None) -> PoseDelta:
@@ -173,7 +175,7 @@ class GeometricPoseEstimator:
         R, t = refine_essential(R, t.ravel(), x0, x1)
         self.last_inliers = int(inl.sum())
         length = self._length(R, t, n0[inl], n1[inl], commanded_t_mm)
-        if not math.isfinite(length):
+        if not math.isfinite(length) or length > self.max_step_mm:
             return PoseDelta((0.0, 0.0, 0.0), tuple(Rotation.from_matrix(R.T).as_rotvec()), 0.2, t_ns)
         t_rel = -R.T @ t * length  # camera-1 origin in camera-0 coordinates
         r_rel = Rotation.from_matrix(R.T).as_rotvec()
