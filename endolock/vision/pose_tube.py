@@ -6,7 +6,9 @@ not only its direction. We solve for the 6-DoF motion and the cylinder's axis in
 earlier camera (offset and tilt, 4 numbers; roll about the axis and position along it do
 not matter) together, by Levenberg-Marquardt on the reprojection error of the LK
 correspondences with Huber weights (folds and highlights are the outliers). Starting point:
-no motion, the axis along the optical axis, the rotation from a rotation-only fit.
+no motion, the axis along the optical axis, the rotation from a rotation-only fit; a second
+start from the essential matrix when the two disagree; then LK is run again from where the
+fit says each corner went, and the fit is repeated on those tracks.
 
 Right for: a scope inside a lumen of roughly known, roughly constant radius (colon, a
 phantom tube). Wrong for: a wall close-up (no lumen in view), a flat target, a collapsed
@@ -82,6 +84,12 @@ def _prior(params: np.ndarray, scale: float) -> np.ndarray:
 
 
 class TubePoseEstimator:
+    """Options (all measured in docs/pose.md): ``iterations`` of LM per fit; ``huber_px``
+    where the Huber weight starts to fall; ``loose_fb_px`` forward-backward limit of the
+    first LK pass; ``refine_passes`` / ``refine_levels`` LK restarts from the fit and the
+    pyramid levels they use; ``first_fit_points`` cap on the first fit's tracks;
+    ``check_essential`` / ``essential_gate_deg`` the essential-matrix second opinion."""
+
     name = "default"
 
     def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = DEFAULT_LUMEN_RADIUS_MM,
