@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from endolock.calibration import pinhole
 from endolock.errors import CalibrationError, UserError
 from endolock.types import Frame
