@@ -96,7 +96,7 @@ class TubePoseEstimator:
                  flow: FlowConfig | None = None, iterations: int = 6, huber_px: float = 1.0,
                  loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 1,
                  first_fit_points: int = 150, check_essential: bool = True,
-                 essential_gate_deg: float = 1.0) -> None:
+                 essential_gate_deg: float = 1.0, essential_points: int = 60) -> None:
         self.cal = calibration
         self.radius = lumen_radius_mm
         self.flow = SparseFlow(flow or TUBE_FLOW)
@@ -107,6 +107,7 @@ class TubePoseEstimator:
         self.first_fit_points = first_fit_points
         self.check_essential = check_essential
         self.essential_gate_deg = essential_gate_deg
+        self.essential_points = essential_points
         self._essential = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm)
         self.refine_levels = refine_levels
         self.last_inliers = 0
@@ -146,7 +147,8 @@ class TubePoseEstimator:
         settle on the wrong mix. The essential matrix has no such local minimum: if its
         rotation disagrees with the fit by more than ``essential_gate_deg``, fit again from
         it and keep whichever explains the correspondences better (robust cost)."""
-        d = self._essential.from_correspondences(q0, q1)
+        step = max(1, len(q0) // self.essential_points)  # a rotation needs few points
+        d = self._essential.from_correspondences(q0[::step], q1[::step])
         if d.quality <= 0:
             return p, R_base
         R_fit = R_base @ Rotation.from_rotvec(p[:3]).as_matrix()
