@@ -1,1 +1,1 @@
-"""Spans, metrics and recordings of the loop."""
+"""Timing spans, metrics and recording."""
