@@ -16,6 +16,7 @@ from endolock.controllers.config import ControllerConfig
 from endolock.drivers.config import DriversConfig
 from endolock.errors import ConfigError
 from endolock.hil.config import HilConfig
+from endolock.motion_check import MotionCheckConfig
 from endolock.vision.config import VisionConfig
 
 
@@ -59,6 +60,17 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class PoseConfig:
+    """Frame-to-frame pose change in the loop: source A's check that the motors' motion reached the tip."""
+
+    estimator: str = param("off", "pose-change estimator for the check; off = no check", choices=("off", "default", "geometric", "seed000-grid", "seed000-lumen"))
+    scale: str = param("kinematics", "geometric estimator's metric scale: kinematics (the commanded translation) or lumen (the known lumen radius)", choices=("kinematics", "lumen"))
+    lumen_radius_mm: float = param(0.0, "known lumen radius for the metric scale; 0 = the estimator's default", ge=0)
+    on_disagreement: str = param("report", "report: status and recording only; hold: hold the motors while the check reports slip, looping or contact", choices=("report", "hold"))
+    check: MotionCheckConfig = section(MotionCheckConfig)
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """The operator's HTTP API of `endolock run` (see docs/operations.md)."""
 
@@ -77,6 +89,7 @@ class Config:
     drivers: DriversConfig = section(DriversConfig)
     safety: SafetyConfig = section(SafetyConfig)
     hil: HilConfig = section(HilConfig)
+    pose: PoseConfig = section(PoseConfig)
     service: ServiceConfig = section(ServiceConfig)
 
     def validate(self) -> None:

@@ -63,6 +63,7 @@ def run_demo(cfg: Config, *, realtime: bool = False, drives: str | None = None, 
         "max_lock_error_last_second_px": float(settled.max()) if settled.size else float("nan"),
         "overruns": stats.overruns,
         "frames_skipped": asm.system.source.frames_skipped,
+        "motion_check": dict(asm.system.pose_monitor.counts) if asm.system.pose_monitor else None,
         "clock": "real" if realtime else "sim",
         "drives": drives or cfg.drivers.backend,
         "seconds": cfg.loop.seconds,
@@ -76,6 +77,11 @@ def format_summary(s: dict) -> str:
         f"  frames processed  {s['frames']}   cycles {s['cycles']}   overruns {s['overruns']}   skipped frames {s['frames_skipped']}",
         f"  lock error        initial {s['initial_lock_error_px']:.1f} px -> final {s['final_lock_error_px']:.2f} px"
         f"   (mean {s['mean_lock_error_px']:.1f} px, worst in last second {s['max_lock_error_last_second_px']:.2f} px)",
+    ]
+    if s.get("motion_check"):
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(s["motion_check"].items()))
+        lines.append(f"  motion check      {counts}  (did the motors' motion reach the tip? frames judged)")
+    lines += [
         "  stage             p50 ms    p99 ms",
     ]
     for name, st in s["stages"].items():

@@ -41,7 +41,7 @@ class OperatorMailbox:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._pending: list[Command] = []
-        self._status: dict[str, Any] = {"state": "starting"}
+        self._status: dict[str, Any] = {"state": "starting", "holding": "", "notice": "", "target": None}
         self._view: tuple[Any, Any] | None = None  # (frame, observation) for the live view
         self.stop = threading.Event()
 

@@ -42,6 +42,8 @@ class LockSystem:
         self.mailbox: OperatorMailbox | None = None  # commands from the operator's threads
         self._pending_lock: Lock | None = None
         self.notice = ""  # the last operator command's outcome, for the status
+        self.pose_monitor = None  # optional PoseMonitor: did the motors' motion reach the tip?
+        self.hold_on_disagreement = False
 
     def start(self, t_ns: int) -> None:
         self.driver.enable()
@@ -95,6 +97,8 @@ class LockSystem:
                                                 "status": obs.status.value},
             "motors_rad": None if self.state is None else list(self.state.positions_rad),
             "drive_fault": None if self.state is None else self.state.fault.value,
+            "motion_check": None if self.pose_monitor is None or self.pose_monitor.verdict is None
+            else self.pose_monitor.verdict.status.value,
         }
 
     # -- ControlSystem --------------------------------------------------------------
@@ -108,6 +112,8 @@ class LockSystem:
             self.frame = self.source.read()
         with self.spans.span("drive_read"):
             self.state = self.driver.read()
+        if self.pose_monitor is not None:
+            self.pose_monitor.motors(self.state)
 
     def update(self, t_ns: int, dt_s: float) -> None:
         fresh: TargetObservation | None = None
@@ -125,6 +131,12 @@ class LockSystem:
                     fresh = self.tracker.update(frame)
                 self.observation = fresh
                 self.frames_processed += 1
+        motion_fault = ""
+        if frame is not None and self.pose_monitor is not None:
+            with self.spans.span("pose"):
+                check = self.pose_monitor.frame(frame)
+            if check is not None and check.fault and self.hold_on_disagreement:
+                motion_fault = f"motion check: {check.status.value}"
         lost = self.observation is not None and self.observation.status is TrackStatus.LOST
         self.safety.measurement(fresh is not None and fresh.usable, t_ns)
         with self.spans.span("control"):
@@ -135,9 +147,11 @@ class LockSystem:
                 wanted = self.chain.kinematics(demand, obs_dt)
             else:
                 wanted = None
+            if motion_fault:
+                wanted = None  # the drive train is not doing what it is told: do not push on
         with self.spans.span("safety"):
             verdict = self.safety.filter(wanted, self.state, t_ns, dt_s, target_lost=lost)
-        self.holding_reason = verdict.reason if verdict.holding else ""
+        self.holding_reason = (motion_fault or verdict.reason) if verdict.holding else ""
         self.setpoints = verdict.setpoints
         if verdict.setpoints is None:
             self.driver.disable()

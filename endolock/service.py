@@ -61,6 +61,9 @@ def build(cfg: Config, *, realtime: bool | None = None, drives: str | None = Non
                               cfg.safety.stale_frame_s, cfg.safety.lost_target_action)
         tracker = make_tracker(cfg.vision.tracker)
         system = LockSystem(source, tracker, chain, driver, safety, spans, pick_target)
+        if cfg.pose.estimator != "off":
+            system.pose_monitor = _pose_monitor(cfg, focal, width, height)
+            system.hold_on_disagreement = cfg.pose.on_disagreement == "hold"
         loop = Loop(clock, cfg.loop.rate_hz, system, spans)
         return Assembly(cfg, clock, loop, system, scope, stack)
     except BaseException:
@@ -90,6 +93,18 @@ def _backend_options(cfg: Config) -> dict:
     options = asdict(cfg.drivers)
     options.pop("backend")
     return options
+
+
+def _pose_monitor(cfg: Config, focal: float, width: int, height: int):
+    from endolock.calibration import load_calibration, pinhole
+    from endolock.motion_check import MotionCheck
+    from endolock.pose_monitor import PoseMonitor
+    from endolock.vision.pose import make_pose_estimator
+
+    cal = load_calibration(cfg.vision.calibration) if cfg.vision.calibration else pinhole(width, height, focal)
+    estimator = make_pose_estimator(cfg.pose.estimator, cal, lumen_radius_mm=cfg.pose.lumen_radius_mm or None,
+                                    scale=cfg.pose.scale)
+    return PoseMonitor(estimator, cfg.controller.geometry.kinematics(), MotionCheck(cfg.pose.check))
 
 
 def _intrinsics(cfg: Config, source) -> tuple[float, int, int]:

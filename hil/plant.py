@@ -45,6 +45,10 @@ class Plant:
         self.torque = False
         self.t_ns = start_ns
         self._through_backlash = [0.0, 0.0]  # knob angle that reached the tendons
+        #: fault injection: the tendons slip on the knob pulleys, so the knobs turn but the
+        #: tip stays where it is (what source A's E = R − F check is there to catch)
+        self.tendons_slip = False
+        self._slip_offset = [0.0, 0.0]  # knob travel lost to slip: the knob-to-tip relation shifts for good
         self._alpha = 1.0 - math.exp(-SUBSTEP_NS / 1e9 / cfg.motor_tau_s)
         self._max_step = cfg.motor_max_speed_rad_s * SUBSTEP_NS / 1e9
         self._knob_limit = cfg.bend_limit_rad / cfg.bend_per_motor
@@ -71,9 +75,12 @@ class Plant:
             if i < 2:  # the knobs stop at the bending section's travel limit
                 new = max(-self._knob_limit, min(self._knob_limit, new))
             self.vel[i] = (new - self.pos[i]) / dt
+            if i < 2 and self.tendons_slip:
+                self._slip_offset[i] += new - self.pos[i]
             self.pos[i] = new
         for i in range(2):
-            self._through_backlash[i] = backlash(self._through_backlash[i], self.pos[i], half)
+            driven = self.pos[i] - self._slip_offset[i]
+            self._through_backlash[i] = backlash(self._through_backlash[i], driven, half)
 
     def tip_state(self) -> TipState:
         k = self.cfg.bend_per_motor

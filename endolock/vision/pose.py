@@ -31,16 +31,23 @@ class _SizeChecked:
         self.cal = calibration
         self._checked = False
 
-    def estimate(self, prev, frame) -> PoseDelta:
+    @property
+    def takes_kinematics(self) -> bool:
+        """Whether ``estimate`` uses the commanded translation for its scale."""
+        return getattr(self.inner, "scale", None) == "kinematics"
+
+    def estimate(self, prev, frame, commanded_t_mm=None) -> PoseDelta:
         if not self._checked:
             h, w = frame.image.shape[:2]
             self.cal.check_size(w, h)
             self._checked = True
+        if self.takes_kinematics:
+            return self.inner.estimate(prev, frame, commanded_t_mm)
         return self.inner.estimate(prev, frame)
 
 
 def make_pose_estimator(name: str, calibration: CameraCalibration, model_path: str | Path | None = None,
-                        lumen_radius_mm: float | None = None):
+                        lumen_radius_mm: float | None = None, scale: str = "lumen"):
     if name == "default":
         from endolock.vision.pose_tube import TubePoseEstimator
 
@@ -49,7 +56,8 @@ def make_pose_estimator(name: str, calibration: CameraCalibration, model_path: s
     elif name == "geometric":
         from endolock.vision.pose_geometric import GeometricPoseEstimator
 
-        inner = GeometricPoseEstimator(calibration, lumen_radius_mm=lumen_radius_mm or DEFAULT_LUMEN_RADIUS_MM)
+        inner = GeometricPoseEstimator(calibration, scale=scale,
+                                       lumen_radius_mm=lumen_radius_mm or DEFAULT_LUMEN_RADIUS_MM)
     elif name in ("seed000-grid", "seed000-lumen"):
         from endolock.vision.pose_learned import LearnedPoseEstimator
 
