@@ -9,6 +9,7 @@ within a bounded time and never blocks the loop indefinitely.
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -80,11 +81,29 @@ class Driver(abc.ABC):
             pass
         self.disable()
 
+    def fault_reset(self) -> None:  # noqa: B027 - optional: not every backend latches faults
+        """Clear a latched drive fault (reboot / CiA 402 fault reset); enable again after.
+
+        Backends without latched faults have nothing to clear."""
+
+    def stats(self) -> dict[str, int]:
+        """Counters of the link: transactions, retries, timeouts, corrupt packets, ..."""
+        return {}
+
     def _check_setpoints(self, setpoints: MotorSetpoints) -> None:
         if len(setpoints.positions_rad) != self.n_motors:
             raise ValueError(
                 f"{self.backend}: {len(setpoints.positions_rad)} setpoints for {self.n_motors} motors"
             )
+
+
+def rad_to_counts(rad: float, counts_per_rev: int) -> int:
+    """Shaft radians to encoder counts (rounded to the nearest count)."""
+    return round(rad * counts_per_rev / (2 * math.pi))
+
+
+def counts_to_rad(counts: float, counts_per_rev: int) -> float:
+    return counts * (2 * math.pi) / counts_per_rev
 
 
 _BACKENDS: dict[str, Callable[..., Driver]] = {}
@@ -109,6 +128,15 @@ def open_driver(name: str, **options: Any) -> Driver:
             f"drivers.backend = {name!r}: expected one of {', '.join(sorted(_BACKENDS))}"
         ) from None
     return factory(**options)
+
+
+def driver_from_config(cfg: Any, **extra: Any) -> Driver:
+    """Build the backend a ``DriversConfig`` names, with that backend's own section."""
+    options: dict[str, Any] = {"n_motors": cfg.n_motors, **extra}
+    section = getattr(cfg, cfg.backend, None)
+    if section is not None:
+        options.setdefault("config", section)
+    return open_driver(cfg.backend, **options)
 
 
 def _load_builtin_backends() -> None:
