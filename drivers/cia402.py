@@ -1,0 +1,452 @@
+"""CiA 402 backend: CANopen servo drives (e.g. Maxon EPOS4) with canopen on python-can.
+
+Bring-up per drive (pre-operational, over SDO): heartbeat consumer 0x1016 watching our
+node ID, mode of operation 0x6060 (CSP or PP), profile parameters, PDO mapping
+(RPDO1 = controlword 0x6040 + target position 0x607A; TPDO1 = statusword 0x6041 +
+position actual 0x6064; TPDO2 = velocity actual 0x606C; all SYNC-cycled), then NMT start.
+Our own heartbeat (0x700 + master_id) goes out from python-can's periodic sender, so it
+stops when this process dies and every drive faults by itself.
+
+One cycle: ``write`` sends the RPDOs and a SYNC (the drives apply the targets at once);
+``read`` sends a SYNC and waits for every drive's TPDOs. EMCY messages and the statusword's
+fault bit latch a DRIVE fault; missing TPDOs past the retries are a COMMUNICATION fault.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+import threading
+import time
+from typing import Any
+
+from endolock.drivers import cia402_states as sm
+from endolock.drivers.base import Driver, counts_to_rad, rad_to_counts, register_backend
+from endolock.drivers.cia402_states import State
+from endolock.drivers.config import Cia402Config
+
+from endolock.clock import Clock, MonotonicClock
+from endolock.errors import DriverError, DriverUnavailable
+from endolock.types import DriveFault, MotorSetpoints, MotorState
+
+_TPDO1, _TPDO2 = 0x180, 0x280
+
+
+def default_eds() -> str:
+    from importlib import resources
+
+    return str(resources.files("endolock.hil").joinpath("cia402_drive.eds"))
+
+
+def connect_network(interface: str, channel: str, bitrate: int):
+    """A canopen Network on python-can; an absent interface or channel is DriverUnavailable."""
+    import can
+    import canopen
+
+    if interface == "uds":
+        import endolock.hil.can_uds  # noqa: F401 - registers the interface with python-can
+    net = canopen.Network()
+    try:
+        net.connect(interface=interface, channel=channel, bitrate=bitrate, receive_own_messages=False)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        raise DriverUnavailable(f"cia402: cannot open CAN interface {interface!r} channel {channel!r}: {exc}") from None
+    return net
+
+
+class _NodeRx:
+    """What the TPDOs of one drive last said, with reception counters."""
+
+    def __init__(self) -> None:
+        self.statusword = 0
+        self.position = 0
+        self.velocity = 0
+        self.rx1 = 0
+        self.rx2 = 0
+        self.expected = 0  # TPDO1 / TPDO2 frames owed for the SYNCs sent
+        self.emcy: tuple[int, int] | None = None  # (code, register) of a latched EMCY
+
+
+class Cia402Driver(Driver):
+    backend = "cia402"
+
+    def __init__(self, n_motors: int = 4, config: Cia402Config | None = None,
+                 clock: Clock | None = None, network=None, **overrides: Any) -> None:
+        super().__init__(n_motors)
+        cfg = config or Cia402Config()
+        if overrides:
+            cfg = dataclasses.replace(cfg, **overrides)
+        if len(cfg.node_ids) != n_motors:
+            raise DriverError(f"cia402: {len(cfg.node_ids)} node IDs for {n_motors} motors")
+        self.cfg = cfg
+        self.ids = tuple(cfg.node_ids)
+        self.clock = clock or MonotonicClock()
+        self.network = network
+        self._own_network = network is None
+        self.nodes: dict[int, Any] = {}
+        self.rx = {i: _NodeRx() for i in self.ids}
+        self._cond = threading.Condition()
+        self._hb_task = None
+        self.enabled = False
+        self._fault = DriveFault.NONE
+        self._detail = ""
+        self._cw = {i: sm.CW_SHUTDOWN for i in self.ids}
+        self._target = {i: 0 for i in self.ids}
+        self.counters = {"syncs": 0, "timeouts": 0, "retries": 0, "bad_frames": 0, "emcy": 0}
+        self._timeout = cfg.timeout_ms / 1000.0
+
+    # -- lifetime -----------------------------------------------------------------
+    def open(self) -> None:
+        if self._open:
+            return
+        if self.network is None:
+            self.network = connect_network(self.cfg.interface, self.cfg.channel, self.cfg.bitrate)
+        try:
+            self._bring_up()
+        except BaseException:
+            self._release()
+            raise
+        self._open = True
+
+    def _bring_up(self) -> None:
+        import canopen
+
+        eds = self.cfg.eds or default_eds()
+        for i in self.ids:
+            node = self.network.add_node(i, eds)
+            node.sdo.RESPONSE_TIMEOUT = 0.1
+            node.emcy.add_callback(lambda entry, i=i: self._on_emcy(i, entry))
+            self.nodes[i] = node
+            self.network.subscribe(_TPDO1 + i, self._on_tpdo)
+            self.network.subscribe(_TPDO2 + i, self._on_tpdo)
+        # Our heartbeat first: the drives' consumers start watching at its first arrival.
+        self._hb_task = self.network.send_periodic(0x700 + self.cfg.master_id, [0x05], self.cfg.heartbeat_ms / 1000.0)
+        for i in self.ids:
+            node = self.nodes[i]
+            try:
+                node.nmt.send_command(0x80)  # enter pre-operational: PDOs off while we map them
+                self._configure(i, node)
+            except canopen.SdoCommunicationError:
+                raise DriverError(f"cia402: node {i}: no SDO reply (is the drive on the bus?)") from None
+            except canopen.SdoAbortedError as exc:
+                raise DriverError(f"cia402: node {i}: configuration refused: {exc}") from None
+        for i in self.ids:
+            self.nodes[i].nmt.send_command(0x01)  # start remote node: operational
+
+    def _configure(self, i: int, node) -> None:
+        sdo = node.sdo
+
+        def w(index: int, sub: int, fmt: str, value: int) -> None:
+            sdo.download(index, sub, struct.pack(fmt, value))
+
+        cfg = self.cfg
+        w(0x1016, 1, "<I", (cfg.master_id << 16) | cfg.consumer_ms)
+        w(0x6060, 0, "<b", sm.MODE_CSP if cfg.mode == "csp" else sm.MODE_PP)
+        k = cfg.counts_per_rev / (2 * math.pi)
+        w(0x6081, 0, "<I", round(cfg.profile_velocity_rad_s * k))
+        w(0x6083, 0, "<I", round(cfg.profile_acceleration_rad_s2 * k))
+        w(0x6084, 0, "<I", round(cfg.profile_acceleration_rad_s2 * k))
+        # PDO mapping (CiA 301): disable, set type, clear, map, count, enable.
+        for comm, mapping, cob, entries in (
+            (0x1400, 0x1600, 0x200 + i, (0x60400010, 0x607A0020)),
+            (0x1800, 0x1A00, _TPDO1 + i, (0x60410010, 0x60640020)),
+            (0x1801, 0x1A01, _TPDO2 + i, (0x606C0020,)),
+        ):
+            w(comm, 1, "<I", 0x80000000 | cob)
+            w(comm, 2, "<B", 1)  # synchronous: every SYNC
+            w(mapping, 0, "<B", 0)
+            for n, e in enumerate(entries, 1):
+                w(mapping, n, "<I", e)
+            w(mapping, 0, "<B", len(entries))
+            w(comm, 1, "<I", cob)
+        sw = struct.unpack("<H", sdo.upload(0x6041, 0))[0]
+        pos = struct.unpack("<i", sdo.upload(0x6064, 0))[0]
+        with self._cond:
+            self.rx[i].statusword, self.rx[i].position = sw, pos
+        self._target[i] = pos
+
+    def close(self) -> None:
+        try:
+            super().close()
+            if self._open is False and self.nodes and self.network is not None:
+                self._retire()
+        finally:
+            self._release()
+
+    def _retire(self) -> None:
+        """A clean goodbye: stop the drives watching our heartbeat before it stops."""
+        for node in self.nodes.values():
+            try:
+                node.sdo.download(0x1016, 1, struct.pack("<I", 0))
+                node.nmt.send_command(0x80)
+            except Exception:  # noqa: BLE001 - best effort: the heartbeat loss is safe anyway
+                return
+
+    def _release(self) -> None:
+        if self._hb_task is not None:
+            try:
+                self._hb_task.stop()
+            except Exception:  # noqa: BLE001 - a bus already gone
+                pass
+            self._hb_task = None
+        if self.network is not None and self._own_network:
+            try:
+                self.network.disconnect()
+            except Exception:  # noqa: BLE001
+                pass
+            self.network = None
+
+    # -- reception (the network's notifier thread) ------------------------------------
+    def _on_tpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+        i = can_id & 0x7F
+        with self._cond:
+            r = self.rx.get(i)
+            if r is None:
+                return
+            if can_id - i == _TPDO1:
+                if len(data) != 6:
+                    self.counters["bad_frames"] += 1
+                    return
+                r.statusword, r.position = struct.unpack("<Hi", data)
+                r.rx1 += 1
+            else:
+                if len(data) != 4:
+                    self.counters["bad_frames"] += 1
+                    return
+                r.velocity = struct.unpack("<i", data)[0]
+                r.rx2 += 1
+            self._cond.notify_all()
+
+    def _on_emcy(self, i: int, entry) -> None:
+        with self._cond:
+            self.counters["emcy"] += 1
+            if entry.code:
+                self.rx[i].emcy = (entry.code, entry.register)
+            self._cond.notify_all()
+
+    # -- the cycle ----------------------------------------------------------------------
+    def _send_rpdos(self) -> None:
+        try:
+            for i in self.ids:
+                self.network.send_message(0x200 + i, struct.pack("<Hi", self._cw[i], self._target[i]))
+        except Exception as exc:  # noqa: BLE001 - python-can raises several kinds
+            raise DriverError(f"cia402: CAN send failed: {exc}") from None
+
+    def _sync(self) -> None:
+        with self._cond:
+            for r in self.rx.values():
+                r.expected += 1
+        try:
+            self.network.send_message(0x80, b"")
+        except Exception as exc:  # noqa: BLE001
+            raise DriverError(f"cia402: CAN send failed: {exc}") from None
+        self.counters["syncs"] += 1
+
+    def _wait_tpdos(self) -> list[int]:
+        """Wait for every drive's TPDOs answering the SYNCs sent; returns the silent ones."""
+        deadline = time.monotonic() + self._timeout
+        with self._cond:
+            while True:
+                late = [i for i, r in self.rx.items() if r.rx1 < r.expected or r.rx2 < r.expected]
+                remaining = deadline - time.monotonic()
+                if not late or remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            for i in late:  # forgive what was lost, so the next SYNC starts even
+                r = self.rx[i]
+                r.expected = min(r.rx1, r.rx2)
+                r.rx1 = r.rx2 = r.expected
+        return late
+
+    def _cycle(self) -> list[int]:
+        """SYNC + wait, retried; the drives still silent after the retries."""
+        late: list[int] = []
+        for attempt in range(self.cfg.retries + 1):
+            if attempt:
+                self.counters["retries"] += 1
+            self._sync()
+            late = self._wait_tpdos()
+            if not late:
+                break
+        if late:
+            self.counters["timeouts"] += 1
+        return late
+
+    def _states(self) -> dict[int, State]:
+        with self._cond:
+            return {i: sm.decode(r.statusword) for i, r in self.rx.items()}
+
+    # -- commands -------------------------------------------------------------------
+    def enable(self) -> None:
+        """Walk every drive through the state machine to OPERATION ENABLED (bounded)."""
+        self._need_open()
+        with self._cond:
+            for i, r in self.rx.items():
+                self._target[i] = r.position
+                r.emcy = None
+        self._fault, self._detail = DriveFault.NONE, ""
+        deadline = time.monotonic() + max(0.5, 20 * self._timeout)
+        resets = {i: 0 for i in self.ids}
+        while True:
+            late = self._cycle()
+            if late:
+                raise DriverError(f"cia402: node {', '.join(map(str, late))}: no TPDO while enabling")
+            states = self._states()
+            if all(s is State.OPERATION_ENABLED for s in states.values()):
+                break
+            if time.monotonic() > deadline:
+                bad = {i: s.value for i, s in states.items() if s is not State.OPERATION_ENABLED}
+                self._disable_quietly()
+                raise DriverError(f"cia402: could not enable: {bad}")
+            with self._cond:
+                for i, r in self.rx.items():
+                    self._target[i] = r.position  # hold where it stands while enabling
+            for i, s in states.items():
+                cmd = sm.next_command(s)
+                if s is State.FAULT:
+                    # fault reset acts on the rising edge of bit 7: send 0 first
+                    resets[i] += 1
+                    if resets[i] > 3:
+                        code = self.rx[i].emcy[0] if self.rx[i].emcy else 0
+                        self._disable_quietly()
+                        raise DriverError(f"cia402: node {i}: fault persists after reset "
+                                          f"(EMCY 0x{code:04X} {sm.emcy_text(code)})")
+                    cmd = 0x0000 if self._cw[i] & sm.CW_FAULT_RESET else sm.CW_FAULT_RESET
+                if cmd is not None:
+                    self._cw[i] = cmd
+            self._send_rpdos()
+        with self._cond:
+            for r in self.rx.values():
+                r.emcy = None
+        self.enabled = True
+
+    def _need_open(self) -> None:
+        if not self._open and not self.nodes:
+            raise DriverError("cia402: driver is not open")
+
+    def _disable_quietly(self) -> None:
+        for i in self.ids:
+            self._cw[i] = sm.CW_SHUTDOWN
+        try:
+            self._send_rpdos()
+            self._sync()
+        except DriverError:
+            pass
+
+    def disable(self) -> None:
+        """Shutdown command (power stage off) to every drive; never raises."""
+        self.enabled = False
+        if self.network is None:
+            return
+        self._disable_quietly()
+
+    def quick_stop(self) -> None:
+        """CiA 402 quick stop: the drives brake on their quick-stop ramp."""
+        for i in self.ids:
+            self._cw[i] = sm.CW_QUICK_STOP
+        self._send_rpdos()
+        self._sync()
+        self.enabled = False
+
+    def fault_reset(self) -> None:
+        for i in self.ids:
+            self._cw[i] = 0x0000
+        self._send_rpdos()
+        self._cycle()
+        for i in self.ids:
+            self._cw[i] = sm.CW_FAULT_RESET
+        self._send_rpdos()
+        self._cycle()
+        self._fault, self._detail = DriveFault.NONE, ""
+        self.enabled = False
+
+    def write(self, setpoints: MotorSetpoints) -> None:
+        self._check_setpoints(setpoints)
+        if not self.enabled or self._fault is not DriveFault.NONE:
+            return
+        cpr = self.cfg.counts_per_rev
+        pp = self.cfg.mode == "pp"
+        with self._cond:
+            for i, p in zip(self.ids, setpoints.positions_rad):
+                target = rad_to_counts(p, cpr)
+                cw = sm.CW_ENABLE_OPERATION
+                if pp:  # new set-point handshake: raise bit 4 with a new target, drop it once acknowledged
+                    ack = bool(self.rx[i].statusword & sm.SW_SETPOINT_ACK)
+                    pending = bool(self._cw[i] & sm.CW_NEW_SETPOINT)
+                    if pending and not ack:
+                        cw |= sm.CW_NEW_SETPOINT | sm.CW_CHANGE_IMMEDIATELY  # still waiting
+                        target = self._target[i]
+                    elif not pending and not ack and target != self._target[i]:
+                        cw |= sm.CW_NEW_SETPOINT | sm.CW_CHANGE_IMMEDIATELY
+                    elif pending and ack:
+                        cw |= sm.CW_CHANGE_IMMEDIATELY  # bit 4 down: next target may follow
+                        target = self._target[i]
+                    else:
+                        target = self._target[i] if ack else target
+                self._cw[i], self._target[i] = cw, target
+        self._send_rpdos()
+        self._sync()  # the drives apply the targets now; the TPDOs it earns refresh the cache
+
+    def read(self) -> MotorState:
+        self._need_open()
+        late = self._cycle()
+        t = self.clock.now_ns()
+        cpr = self.cfg.counts_per_rev
+        with self._cond:
+            pos = tuple(counts_to_rad(self.rx[i].position, cpr) for i in self.ids)
+            vel = tuple(counts_to_rad(self.rx[i].velocity, cpr) for i in self.ids)
+            states = {i: sm.decode(self.rx[i].statusword) for i in self.ids}
+            emcy = {i: self.rx[i].emcy for i in self.ids if self.rx[i].emcy}
+        per_motor = []
+        for i in self.ids:
+            if i in emcy:
+                code = emcy[i][0]
+                per_motor.append(f"node {i}: EMCY 0x{code:04X} {sm.emcy_text(code)}")
+            elif states[i] in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                per_motor.append(f"node {i}: {states[i].value}")
+            elif self.enabled and states[i] is not State.OPERATION_ENABLED:
+                per_motor.append(f"node {i}: left operation enabled ({states[i].value})")
+            else:
+                per_motor.append("")
+        if any(per_motor) and self._fault is DriveFault.NONE:
+            kind = DriveFault.WATCHDOG if any(c == sm.EMCY_HEARTBEAT for c, _ in emcy.values()) else DriveFault.DRIVE
+            self._fault, self._detail = kind, "cia402: " + "; ".join(p for p in per_motor if p)
+        if any(per_motor):
+            self.enabled = False
+        if late:
+            return MotorState(tuple(math.nan for _ in self.ids), (0.0,) * self.n_motors, t, self.enabled,
+                              DriveFault.COMMUNICATION,
+                              f"cia402: node {', '.join(map(str, late))}: no TPDO after {self.cfg.retries + 1} SYNCs",
+                              tuple(f"node {i}: silent" if i in late else "" for i in self.ids))
+        return MotorState(pos, vel, t, self.enabled, self._fault, self._detail,
+                          tuple(per_motor) if any(per_motor) else ())
+
+    def stats(self) -> dict[str, int]:
+        return dict(self.counters)
+
+
+def scan(interface: str, channel: str, bitrate: int = 1_000_000, timeout_s: float = 0.3) -> list[tuple[int, str, int]]:
+    """(node id, device name, product code) of every node answering an SDO on the bus."""
+    net = connect_network(interface, channel, bitrate)
+    try:
+        net.scanner.search()
+        time.sleep(timeout_s)  # the scanner collects SDO replies in the background
+        found = []
+        for i in sorted(set(net.scanner.nodes)):
+            node = net.add_node(i, default_eds())
+            node.sdo.RESPONSE_TIMEOUT = 0.1
+            try:
+                name = node.sdo.upload(0x1008, 0).decode("latin-1", "replace").strip("\x00")
+            except Exception:  # noqa: BLE001 - optional object
+                name = "?"
+            try:
+                product = struct.unpack("<I", node.sdo.upload(0x1018, 2))[0]
+            except Exception:  # noqa: BLE001
+                product = 0
+            found.append((i, name, product))
+        return found
+    finally:
+        net.disconnect()
+
+
+register_backend("cia402", Cia402Driver)
