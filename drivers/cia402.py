@@ -14,6 +14,7 @@ fault bit latch a DRIVE fault; missing TPDOs past the retries are a COMMUNICATIO
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import struct
@@ -184,16 +185,12 @@ class Cia402Driver(Driver):
 
     def _release(self) -> None:
         if self._hb_task is not None:
-            try:
+            with contextlib.suppress(Exception):  # a bus already gone
                 self._hb_task.stop()
-            except Exception:  # noqa: BLE001 - a bus already gone
-                pass
             self._hb_task = None
         if self.network is not None and self._own_network:
-            try:
+            with contextlib.suppress(Exception):
                 self.network.disconnect()
-            except Exception:  # noqa: BLE001
-                pass
             self.network = None
 
     # -- reception (the network's notifier thread) ------------------------------------

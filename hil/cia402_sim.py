@@ -17,6 +17,7 @@ across processes on this machine.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import struct
@@ -195,12 +196,12 @@ class DriveSim:
         elif c == 0x07:  # switch on / disable operation: transitions 3, 5
             if s in (State.READY_TO_SWITCH_ON, State.OPERATION_ENABLED):
                 self.state = State.SWITCHED_ON
-        elif c == 0x0F:  # enable operation: transitions 4, 16 (and 3+4 in one step)
-            if s in (State.SWITCHED_ON, State.READY_TO_SWITCH_ON, State.QUICK_STOP_ACTIVE):
-                self.target = round(self.pos)  # no jump on enabling: hold where we are
-                self.pp_goal = self.pos
-                self.node.set_data(0x607A, 0, struct.pack("<i", self.target))
-                self.state = State.OPERATION_ENABLED
+        elif c == 0x0F and s in (State.SWITCHED_ON, State.READY_TO_SWITCH_ON, State.QUICK_STOP_ACTIVE):
+            # enable operation: transitions 4, 16 (and 3+4 in one step)
+            self.target = round(self.pos)  # no jump on enabling: hold where we are
+            self.pp_goal = self.pos
+            self.node.set_data(0x607A, 0, struct.pack("<i", self.target))
+            self.state = State.OPERATION_ENABLED
         if self.state is State.OPERATION_ENABLED and self.mode() == sm.MODE_PP:
             new = bool(cw & sm.CW_NEW_SETPOINT)
             if new and not prev & sm.CW_NEW_SETPOINT:
@@ -369,10 +370,8 @@ class Cia402BusSim:
                 payload = payload[:-1]
                 self.counters["corrupted"] += 1
             self.counters["tpdos"] += 1
-            try:
+            with contextlib.suppress(Exception):  # a bus gone down: the master sees silence
                 self.network.send_message(cob, payload)
-            except Exception:  # noqa: BLE001 - a bus gone down: the master sees silence
-                pass
 
     def after_write(self, d: DriveSim, cw: int, pdo: bool = False) -> None:
         with self.lock:
@@ -383,10 +382,8 @@ class Cia402BusSim:
     def emcy(self, d: DriveSim, code: int) -> None:
         self.counters["emcy"] += 1
         register = 0x01 if code else 0x00
-        try:
+        with contextlib.suppress(Exception):
             d.node.emcy.send(code, register)
-        except Exception:  # noqa: BLE001
-            pass
 
     # -- motion -----------------------------------------------------------------------
     def _torque_changed(self) -> None:
