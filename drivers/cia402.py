@@ -48,6 +48,7 @@ def connect_network(interface: str, channel: str, bitrate: int):
     if interface == "uds":
         import endolock.hil.can_uds  # noqa: F401 - registers the interface with python-can
     net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.05  # how long close() waits for the reader thread
     try:
         net.connect(interface=interface, channel=channel, bitrate=bitrate, receive_own_messages=False)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
@@ -133,6 +134,9 @@ class Cia402Driver(Driver):
                 raise DriverError(f"cia402: node {i}: configuration refused: {exc}") from None
         for i in self.ids:
             self.nodes[i].nmt.send_command(0x01)  # start remote node: operational
+        late = self._cycle()  # proof of life: every drive answers a SYNC with its TPDOs
+        if late:
+            raise DriverError(f"cia402: node {', '.join(map(str, late))}: no TPDO after NMT start")
 
     def _configure(self, i: int, node) -> None:
         sdo = node.sdo

@@ -122,7 +122,10 @@ class DriveSim:
         elif index in (0x1400, 0x1401) and subindex == 1:
             self.owner.resubscribe(self, index - 0x1400, int.from_bytes(data, "little"))
         elif index == 0x1016 and subindex == 1:
-            self.last_heartbeat = None  # monitoring (re)starts at the next heartbeat
+            self.last_heartbeat = None  # monitoring (re)starts at the next heartbeat (CiA 301)
+            value = int.from_bytes(data, "little")
+            if value:
+                self.owner.watch_heartbeat(0x700 + ((value >> 16) & 0x7F))
 
     def mapping(self, base: int) -> list[tuple[int, int, int]]:
         n = self.raw(base, 0)
@@ -143,6 +146,7 @@ class DriveSim:
         if data is None:
             return
         offset = 0
+        cw = None
         for index, sub, bits in self.mapping(0x1600 + n):
             size = bits // 8
             chunk = data[offset:offset + size]
@@ -151,11 +155,13 @@ class DriveSim:
                 self.owner.counters["bad_rpdo"] += 1
                 return
             if index == 0x6040:
-                self.owner.after_write(self, int.from_bytes(chunk, "little"), pdo=True)
+                cw = int.from_bytes(chunk, "little")  # acted on last: it may accept the new target
             else:
                 self.node.set_data(index, sub, chunk)
-                if index == 0x607A:
+                if index == 0x607A and self.powered and self.mode() == sm.MODE_CSP:
                     self.target = int.from_bytes(chunk, "little", signed=True)
+        if cw is not None:
+            self.owner.after_write(self, cw, pdo=True)
 
     def tpdo_frames(self) -> list[tuple[int, bytes]]:
         frames = []
@@ -272,11 +278,13 @@ class Cia402BusSim:
         self.counters = {"syncs": 0, "tpdos": 0, "dropped": 0, "corrupted": 0, "bad_rpdo": 0, "emcy": 0,
                          "heartbeat_faults": 0}
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.05
         self.drives = {i: DriveSim(self, i, counts_per_rev) for i in node_ids}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last = time.monotonic()
         self._world_torque = False
+        self._hb_cobs: set[int] = set()
 
     # -- lifetime -----------------------------------------------------------------
     def start(self) -> Cia402BusSim:
@@ -287,7 +295,6 @@ class Cia402BusSim:
                 self.resubscribe(d, n, d.raw(0x1400 + n, 1))
         self.network.subscribe(0x80, self._on_sync)
         self.network.subscribe(0x000, self._on_nmt)
-        self._hb_cobs: set[int] = set()
         for d in self.drives.values():
             d.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message
         self._thread = threading.Thread(target=self._run, name="cia402-sim", daemon=True)
@@ -333,6 +340,11 @@ class Cia402BusSim:
             for d in self.drives.values():
                 if d.powered and d.node.nmt.state != "OPERATIONAL":
                     d.fault(0x8100)
+
+    def watch_heartbeat(self, cob: int) -> None:
+        if cob not in self._hb_cobs:
+            self._hb_cobs.add(cob)
+            self.network.subscribe(cob, self._on_heartbeat)
 
     def _on_heartbeat(self, can_id, data, ts) -> None:
         now = time.monotonic()
@@ -423,6 +435,11 @@ class Cia402BusSim:
             with self.lock:
                 self._watch_heartbeats()
                 self._advance()
+                for d in self.drives.values():  # the automatic transitions 1 and 14
+                    if d.state is State.NOT_READY_TO_SWITCH_ON:
+                        d.state = State.SWITCH_ON_DISABLED
+                    elif d.state is State.FAULT_REACTION_ACTIVE:
+                        d.state = State.FAULT
 
     def _watch_heartbeats(self) -> None:
         now = time.monotonic()
@@ -430,10 +447,6 @@ class Cia402BusSim:
             hb = d.raw(0x1016, 1)
             if not hb:
                 continue
-            cob = 0x700 + ((hb >> 16) & 0x7F)
-            if cob not in self._hb_cobs:
-                self._hb_cobs.add(cob)
-                self.network.subscribe(cob, self._on_heartbeat)
             ms = hb & 0xFFFF
             if ms and d.last_heartbeat is not None and now - d.last_heartbeat > ms / 1000.0:
                 d.last_heartbeat = None  # one fault per loss; monitoring resumes on the next heartbeat

@@ -1,0 +1,74 @@
+"""Simulated drives behind their real links, with an opened backend connected to them.
+
+``with start_simulated_drives("dynamixel", 4, world=scope) as drv:`` starts the servo
+simulator on a fresh pty and yields a ``DynamixelDriver`` that opened the pty's slave side;
+``"cia402"`` starts CiA 402 drive nodes on a private python-can virtual bus and yields a
+``Cia402Driver`` on the same bus; ``"sim"`` yields the in-process backend. Leaving the block
+closes the driver (motors disabled) and stops the simulator.
+
+With a ``world`` (the virtual endoscope) goals reach ``world.command`` as they arrive,
+stamped with the world's clock, and the world is only touched under ``world_lock(world)``.
+Because a world's clock may run far faster than the wall clock while each cycle still
+costs real time (rendering, vision), the Dynamixel bus watchdog is set to 1 s there instead
+of the 60 ms used with real servos; the CAN heartbeat is sent by its own thread, so it
+keeps its production timing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import uuid
+from collections.abc import Iterator
+from typing import Any
+
+from endolock.drivers.base import Driver
+
+KINDS = ("dynamixel", "cia402", "sim")
+WORLD_WATCHDOG_MS = 1000
+
+
+@contextlib.contextmanager
+def start_simulated_drives(kind: str, n_motors: int, world: Any = None, *, faults: Any = None,
+                           **driver_options: Any) -> Iterator[Driver]:
+    """Yield an opened ``Driver`` of backend ``kind`` talking to simulated drives.
+
+    The simulator object is reachable as ``driver.simulator`` (fault injection, inspection).
+    """
+    clock = getattr(world, "clock", None)
+    if kind == "sim":
+        from endolock.drivers.sim import SimDriver
+
+        drv: Driver = SimDriver(n_motors, world=world, clock=clock)
+        drv.simulator = None  # type: ignore[attr-defined]
+        with drv:
+            yield drv
+        return
+    ids = tuple(range(1, n_motors + 1))
+    if kind == "dynamixel":
+        from endolock.drivers.dynamixel import DynamixelDriver
+        from endolock.hil.dxl_sim import DxlBusSim
+
+        options = {"watchdog_ms": WORLD_WATCHDOG_MS} if world is not None else {}
+        options.update(driver_options)
+        with DxlBusSim(ids, world=world, faults=faults) as sim:
+            drv = DynamixelDriver(n_motors, port=sim.port, ids=ids, clock=clock, **options)
+            drv.simulator = sim  # type: ignore[attr-defined]
+            with drv:
+                yield drv
+        return
+    if kind == "cia402":
+        from endolock.drivers.cia402 import Cia402Driver
+        from endolock.hil.cia402_sim import Cia402BusSim
+
+        channel = driver_options.pop("channel", f"endolock-{uuid.uuid4().hex[:8]}")
+        interface = driver_options.pop("interface", "virtual")
+        with Cia402BusSim(ids, interface=interface, channel=channel, world=world, faults=faults) as sim:
+            drv = Cia402Driver(n_motors, interface=interface, channel=channel, node_ids=ids, clock=clock,
+                               **driver_options)
+            drv.simulator = sim  # type: ignore[attr-defined]
+            with drv:
+                yield drv
+        return
+    from endolock.errors import ConfigError
+
+    raise ConfigError(f"--drives {kind!r}: expected one of {', '.join(KINDS)}")
