@@ -32,6 +32,7 @@ from endolock.errors import DriverError, DriverUnavailable
 from endolock.types import DriveFault, MotorSetpoints, MotorState
 
 _TPDO1, _TPDO2 = 0x180, 0x280
+_FRESH_S = 0.002  # TPDOs answering a SYNC younger than this count as the present state
 
 
 def default_eds() -> str:
@@ -96,6 +97,8 @@ class Cia402Driver(Driver):
         self._target = {i: 0 for i in self.ids}
         self.counters = {"syncs": 0, "timeouts": 0, "retries": 0, "bad_frames": 0, "emcy": 0}
         self._timeout = cfg.timeout_ms / 1000.0
+        self._sync_pending, self._sync_t = False, 0.0
+        self._hb_period, self._hb_last = cfg.heartbeat_ms / 1000.0, 0.0
 
     # -- lifetime -----------------------------------------------------------------
     def open(self) -> None:
@@ -237,11 +240,18 @@ class Cia402Driver(Driver):
         with self._cond:
             for r in self.rx.values():
                 r.expected += 1
+        now = time.monotonic()
         try:
+            if now - self._hb_last >= self._hb_period:
+                # The loop's own heartbeat: a starved periodic-sender thread (a busy
+                # process) must not let the drives fault while the loop is cycling.
+                self.network.send_message(0x700 + self.cfg.master_id, b"\x05")
+                self._hb_last = now
             self.network.send_message(0x80, b"")
         except Exception as exc:  # noqa: BLE001
             raise DriverError(f"cia402: CAN send failed: {exc}") from None
         self.counters["syncs"] += 1
+        self._sync_pending, self._sync_t = True, time.monotonic()
 
     def _wait_tpdos(self) -> list[int]:
         """Wait for every drive's TPDOs answering the SYNCs sent; returns the silent ones."""
@@ -271,6 +281,7 @@ class Cia402Driver(Driver):
                 break
         if late:
             self.counters["timeouts"] += 1
+        self._sync_pending = False  # its answers are consumed here
         return late
 
     def _states(self) -> dict[int, State]:
@@ -390,7 +401,15 @@ class Cia402Driver(Driver):
 
     def read(self) -> MotorState:
         self._need_open()
-        late = self._cycle()
+        # Right after write() its SYNC's TPDOs are fresh: wait for them instead of another
+        # SYNC (one SYNC per write+read cycle keeps the bus load down). Older: SYNC anew.
+        late: list[int] = []
+        fresh = self._sync_pending and time.monotonic() - self._sync_t < _FRESH_S
+        if fresh:
+            late = self._wait_tpdos()
+        if not fresh or late:
+            late = self._cycle()
+        self._sync_pending = False
         t = self.clock.now_ns()
         cpr = self.cfg.counts_per_rev
         with self._cond:

@@ -75,6 +75,7 @@ class DriveSim:
         self.fault_persistent = False
         self.fault_at: float | None = None
         self.last_heartbeat: float | None = None
+        self.hb_strikes = 0
         self._rpdo_latched: dict[int, bytes] = {}
         self._rpdo_cobs: dict[int, int] = {}
 
@@ -431,9 +432,14 @@ class Cia402BusSim:
                 d.advance(dt)
 
     def _run(self) -> None:
+        last = time.monotonic()
         while not self._stop.wait(self.tick_s):
+            now = time.monotonic()
+            # A tick that comes late means this process was not scheduled: frames may be
+            # waiting unread, so judge heartbeats only after an on-time tick.
+            on_time, last = now - last < 5 * self.tick_s, now
             with self.lock:
-                self._watch_heartbeats()
+                self._watch_heartbeats(on_time)
                 self._advance()
                 for d in self.drives.values():  # the automatic transitions 1 and 14
                     if d.state is State.NOT_READY_TO_SWITCH_ON:
@@ -441,14 +447,21 @@ class Cia402BusSim:
                     elif d.state is State.FAULT_REACTION_ACTIVE:
                         d.state = State.FAULT
 
-    def _watch_heartbeats(self) -> None:
+    def _watch_heartbeats(self, on_time: bool = True) -> None:
         now = time.monotonic()
         for d in self.drives.values():
             hb = d.raw(0x1016, 1)
             if not hb:
                 continue
             ms = hb & 0xFFFF
-            if ms and d.last_heartbeat is not None and now - d.last_heartbeat > ms / 1000.0:
+            late = bool(ms and d.last_heartbeat is not None and now - d.last_heartbeat > ms / 1000.0)
+            if not (late and on_time):
+                d.hb_strikes = 0
+                continue
+            # two on-time ticks in a row must agree: the bus reader had its chance in between
+            d.hb_strikes += 1
+            if d.hb_strikes >= 2:
+                d.hb_strikes = 0
                 d.last_heartbeat = None  # one fault per loss; monitoring resumes on the next heartbeat
                 if d.state is not State.FAULT:
                     self.counters["heartbeat_faults"] += 1

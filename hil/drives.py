@@ -10,8 +10,8 @@ With a ``world`` (the virtual endoscope) goals reach ``world.command`` as they a
 stamped with the world's clock, and the world is only touched under ``world_lock(world)``.
 Because a world's clock may run far faster than the wall clock while each cycle still
 costs real time (rendering, vision), the Dynamixel bus watchdog is set to 1 s there instead
-of the 60 ms used with real servos; the CAN heartbeat is sent by its own thread, so it
-keeps its production timing.
+of the 60 ms used with real servos, and the drives' heartbeat consumer to 250 ms instead of
+60 ms: a busy simulation host must not trip them, the SIGKILL test checks the real values.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from endolock.drivers.base import Driver
 
 KINDS = ("dynamixel", "cia402", "sim")
 WORLD_WATCHDOG_MS = 1000
+WORLD_CONSUMER_MS = 250
 
 
 @contextlib.contextmanager
@@ -62,6 +63,8 @@ def start_simulated_drives(kind: str, n_motors: int, world: Any = None, *, fault
 
         channel = driver_options.pop("channel", f"endolock-{uuid.uuid4().hex[:8]}")
         interface = driver_options.pop("interface", "virtual")
+        if world is not None:
+            driver_options.setdefault("consumer_ms", WORLD_CONSUMER_MS)
         with Cia402BusSim(ids, interface=interface, channel=channel, world=world, faults=faults) as sim:
             drv = Cia402Driver(n_motors, interface=interface, channel=channel, node_ids=ids, clock=clock,
                                **driver_options)

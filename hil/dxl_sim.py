@@ -208,17 +208,22 @@ class DxlBusSim:
         while not self._stop.is_set() and self.connected:
             try:
                 ready, _, _ = select.select([self.master_fd], [], [], self.tick_s)
-                data = os.read(self.master_fd, 4096) if ready else b""
+                data = b""
+                while ready:  # everything that is waiting, before the watchdog is judged
+                    data += os.read(self.master_fd, 4096)
+                    ready, _, _ = select.select([self.master_fd], [], [], 0)
             except (OSError, ValueError):
                 if not self.connected:
                     return
                 time.sleep(self.tick_s)  # EIO while no one has the slave open
                 continue
             with self.lock:
-                self._tick()
+                # Packets first: bytes that waited in the pty while this thread was not
+                # scheduled still count as heard before the watchdog is judged.
                 if data:
                     for pkt in self.parser.feed(data):
                         self._handle(pkt)
+                self._tick()
 
     def _tick(self) -> None:
         now = time.monotonic()
