@@ -33,6 +33,7 @@ from endolock.types import DriveFault, MotorSetpoints, MotorState
 
 _TPDO1, _TPDO2 = 0x180, 0x280
 _FRESH_S = 0.002  # TPDOs answering a SYNC younger than this count as the present state
+SDO_TIMEOUT_S = 0.3  # per SDO transfer (configuration only, never in the cycle)
 
 
 def default_eds() -> str:
@@ -119,7 +120,7 @@ class Cia402Driver(Driver):
         eds = self.cfg.eds or default_eds()
         for i in self.ids:
             node = self.network.add_node(i, eds)
-            node.sdo.RESPONSE_TIMEOUT = 0.1
+            node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
             node.emcy.add_callback(lambda entry, i=i: self._on_emcy(i, entry))
             self.nodes[i] = node
             self.network.subscribe(_TPDO1 + i, self._on_tpdo)
@@ -239,6 +240,8 @@ class Cia402Driver(Driver):
     def _sync(self) -> None:
         with self._cond:
             for r in self.rx.values():
+                # late answers to a SYNC already given up on must not count for this one
+                r.rx1, r.rx2 = min(r.rx1, r.expected), min(r.rx2, r.expected)
                 r.expected += 1
         now = time.monotonic()
         try:
@@ -319,7 +322,7 @@ class Cia402Driver(Driver):
                     # fault reset acts on the rising edge of bit 7: send 0 first
                     resets[i] += 1
                     if resets[i] > 3:
-                        code = self.rx[i].emcy[0] if self.rx[i].emcy else 0
+                        code = self._error_code(i)
                         self._disable_quietly()
                         raise DriverError(f"cia402: node {i}: fault persists after reset "
                                           f"(EMCY 0x{code:04X} {sm.emcy_text(code)})")
@@ -331,6 +334,13 @@ class Cia402Driver(Driver):
             for r in self.rx.values():
                 r.emcy = None
         self.enabled = True
+
+    def _error_code(self, i: int) -> int:
+        """The drive's own error code (0x603F), falling back to the last EMCY heard."""
+        try:
+            return struct.unpack("<H", self.nodes[i].sdo.upload(0x603F, 0))[0]
+        except Exception:  # noqa: BLE001 - a drive too broken to answer
+            return self.rx[i].emcy[0] if self.rx[i].emcy else 0
 
     def _need_open(self) -> None:
         if not self._open and not self.nodes:
@@ -454,7 +464,7 @@ def scan(interface: str, channel: str, bitrate: int = 1_000_000, timeout_s: floa
         found = []
         for i in sorted(set(net.scanner.nodes)):
             node = net.add_node(i, default_eds())
-            node.sdo.RESPONSE_TIMEOUT = 0.1
+            node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT_S
             try:
                 name = node.sdo.upload(0x1008, 0).decode("latin-1", "replace").strip("\x00")
             except Exception:  # noqa: BLE001 - optional object

@@ -66,7 +66,7 @@ class DxlLink:
                 n = os.write(self.fd, view)
                 view = view[n:]
         except OSError as exc:
-            raise DriverError(f"dynamixel: {self.port}: write failed: {os.strerror(exc.errno or errno.EIO)}") from None
+            raise DriverError(f"dynamixel: {self.port}: port gone (write failed: {os.strerror(exc.errno or errno.EIO)})") from None
 
     def drain(self) -> None:
         """Throw away whatever is buffered: stale replies of a transaction given up on."""

@@ -220,6 +220,7 @@ class DriveSim:
     def fault(self, code: int, persistent: bool = False) -> None:
         """Fault reaction: stop, then FAULT; EMCY with the code."""
         if self.state is State.FAULT:
+            self.fault_persistent |= persistent
             return
         self.state = State.FAULT_REACTION_ACTIVE
         self._stop_motion()
@@ -370,8 +371,14 @@ class Cia402BusSim:
             self._forward()
             self._refresh()
             frames = [f for d in self.drives.values() if self._operational(d) for f in d.tpdo_frames()]
-        if self.faults.delay_s:
-            time.sleep(self.faults.delay_s)
+        if self.faults.delay_s:  # late answers, without holding up the rest of the bus
+            timer = threading.Timer(self.faults.delay_s, self._send_tpdos, (frames,))
+            timer.daemon = True
+            timer.start()
+        else:
+            self._send_tpdos(frames)
+
+    def _send_tpdos(self, frames: list[tuple[int, bytes]]) -> None:
         for k, (cob, payload) in enumerate(frames):
             f = self.faults
             if f.drop_next > 0 or (f.drop_rate and self.rng.random() < f.drop_rate):

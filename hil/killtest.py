@@ -5,7 +5,8 @@ talking over a real link (pty, or the Unix-socket CAN bus). It drives the motors
 far goal they would keep moving to; once they move it is SIGKILLed, and the simulator side
 records when each drive stopped: the Dynamixel bus watchdog (address 98) tripping, or the
 CiA 402 heartbeat consumer (0x1016) faulting the drive. Used by the SIGKILL test and by
-the benchmark.
+the benchmark. The service uses a 40 ms bus watchdog / 50 ms heartbeat consumer: the rest
+of the 100 ms budget is left for the simulator's own scheduling on a busy host.
 """
 
 from __future__ import annotations
@@ -40,11 +41,11 @@ while True:
 SERVICES = {
     "dynamixel": _PRELUDE + textwrap.dedent("""
         from endolock.drivers.dynamixel import DynamixelDriver
-        d = DynamixelDriver(4, port=sys.argv[1], ids=(1, 2, 3, 4), watchdog_ms=60, profile_velocity_rad_s=2.0)
+        d = DynamixelDriver(4, port=sys.argv[1], ids=(1, 2, 3, 4), watchdog_ms=40, profile_velocity_rad_s=2.0)
     """) + _LOOP,
     "cia402": _PRELUDE + textwrap.dedent("""
         from endolock.drivers.cia402 import Cia402Driver
-        d = Cia402Driver(4, interface="uds", channel=sys.argv[1], mode="pp", heartbeat_ms=20, consumer_ms=60,
+        d = Cia402Driver(4, interface="uds", channel=sys.argv[1], mode="pp", heartbeat_ms=10, consumer_ms=50,
                          profile_velocity_rad_s=2.0, profile_acceleration_rad_s2=50.0)
     """) + _LOOP,
 }

@@ -34,6 +34,9 @@ def bus():
 
 
 def make(sim, **kw):
+    # A lenient heartbeat consumer, so a busy test machine cannot fault the drives behind a
+    # test's back; the heartbeat test and the SIGKILL test use tight values of their own.
+    kw.setdefault("consumer_ms", 500)
     return Cia402Driver(4, interface="virtual", channel=sim.channel, node_ids=IDS, **kw)
 
 
@@ -47,10 +50,10 @@ def test_statusword_decoding(sw, state):
 
 
 def test_bring_up_configures_heartbeat_mode_and_pdo_mapping_over_sdo(bus):
-    with make(bus, consumer_ms=60, master_id=100):
+    with make(bus, consumer_ms=80, master_id=100):
         d = bus.drives[2]
         assert d.node.nmt.state == "OPERATIONAL"
-        assert d.raw(0x1016, 1) == (100 << 16) | 60
+        assert d.raw(0x1016, 1) == (100 << 16) | 80
         assert d.mode() == sm.MODE_CSP
         assert d.mapping(0x1600) == [(0x6040, 0, 16), (0x607A, 0, 32)]
         assert d.mapping(0x1A00) == [(0x6041, 0, 16), (0x6064, 0, 32)]
@@ -164,3 +167,17 @@ def test_missing_drive_and_absent_interface():
         Cia402Driver(4, interface="virtual", channel=sim.channel).open()
     with pytest.raises(DriverUnavailable, match="cannot open CAN interface 'socketcan' channel 'nocan9'"):
         Cia402Driver(4, interface="socketcan", channel="nocan9").open()
+
+
+def test_late_tpdos_are_a_bounded_communication_fault_and_noise_reaches_the_reader(bus):
+    with make(bus, timeout_ms=20, retries=1) as drv:
+        drv.enable()
+        bus.faults.encoder_noise_counts = 3.0
+        assert len({drv.read().positions_rad[0] for _ in range(20)}) > 1
+        bus.faults.encoder_noise_counts = 0.0
+        bus.faults.delay_s = 0.3
+        t0 = time.monotonic()
+        assert drv.read().fault is DriveFault.COMMUNICATION
+        assert time.monotonic() - t0 < 0.2
+        bus.faults.delay_s = 0.0
+        assert poll(lambda: drv.read().ok)

@@ -70,7 +70,7 @@ def test_scan_finds_every_simulated_id(bus):
 
 def test_open_reports_a_missing_servo():
     with DxlBusSim([1, 2, 3]) as sim, pytest.raises(DriverError, match="no reply from servo id 4"):
-        DynamixelDriver(4, port=sim.port, ids=(1, 2, 3, 4), timeout_ms=5, retries=0).open()
+        DynamixelDriver(4, port=sim.port, ids=(1, 2, 3, 4), retries=0).open()
 
 
 def test_absent_port_is_driver_unavailable():
@@ -162,12 +162,28 @@ def test_eeprom_is_locked_while_torque_is_on(bus):
 
 
 def test_slow_replies_time_out_within_the_bound(bus):
-    with make(bus, timeout_ms=5, retries=1) as drv:
+    # (watchdog off: the simulator's deliberately slow replies would otherwise trip it)
+    with make(bus, timeout_ms=20, retries=1, watchdog_ms=0) as drv:
         drv.enable()
-        bus.faults.delay_s = 0.05
+        bus.faults.delay_s = 0.1
         t0 = time.monotonic()
         s = drv.read()
         assert s.fault is DriveFault.COMMUNICATION
-        assert time.monotonic() - t0 < 0.1
+        assert time.monotonic() - t0 < 0.15  # 2 attempts x 20 ms, never the 4 x 100 ms of the replies
         bus.faults.delay_s = 0.0
         assert poll(lambda: drv.read().ok)
+
+
+def test_bulk_read_and_read_answer_from_the_control_table(bus):
+    with make(bus) as drv:
+        drv.enable()
+        got = drv.link.transact(dxl.bulk_read([(1, dxl.ADDR_TORQUE_ENABLE, 1), (3, dxl.ADDR_MODEL_NUMBER, 2)]),
+                                [1, 3], 0.05)
+        assert got[1].data == b"\x01" and got[3].data == (1020).to_bytes(2, "little")
+        assert drv._read_reg(2, dxl.ADDR_BUS_WATCHDOG, 1) == b"\x03"
+
+
+def test_unknown_instruction_gets_an_instruction_error(bus):
+    with make(bus) as drv:
+        got = drv.link.transact(dxl.encode(2, 0x7E), [2], 0.05)
+        assert got[2].error == dxl.ERR_INSTRUCTION
