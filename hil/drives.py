@@ -35,6 +35,36 @@ def start_simulated_drives(kind: str, n_motors: int, world: Any = None, *, fault
 
     The simulator object is reachable as ``driver.simulator`` (fault injection, inspection).
     """
+    with _guarded(world):
+        yield from _start(kind, n_motors, world, faults, driver_options)
+
+
+@contextlib.contextmanager
+def _guarded(world: Any) -> Iterator[None]:
+    """While simulated drives answer from their own thread, the loop thread's own path into
+    the world (camera frames integrate the plant: ``plant.advance_to``) takes the same
+    lock as the simulators. Wrapped on the instance for the duration, restored after."""
+    plant = getattr(world, "plant", None)
+    original = getattr(plant, "advance_to", None)
+    if original is None or "advance_to" in vars(plant):
+        yield
+        return
+    from endolock.hil.simworld import world_lock
+
+    lock = world_lock(world)
+
+    def advance_to(t_ns: int) -> None:
+        with lock:
+            original(t_ns)
+
+    plant.advance_to = advance_to
+    try:
+        yield
+    finally:
+        del plant.advance_to
+
+
+def _start(kind: str, n_motors: int, world: Any, faults: Any, driver_options: dict) -> Iterator[Driver]:
     clock = getattr(world, "clock", None)
     if kind == "sim":
         from endolock.drivers.sim import SimDriver

@@ -18,6 +18,7 @@ def test_the_virtual_scope_moves_through_each_link_on_a_simulated_clock(kind):
     scope = VirtualEndoscope(HilConfig(), clock)
     goal = (0.3, -0.2, 0.5, 0.1)
     with start_simulated_drives(kind, 4, world=scope) as drv:
+        assert "advance_to" in vars(scope.plant)  # the loop's own path into the plant is locked too
         drv.enable()
         for _ in range(60):  # 0.6 s of simulated time, far less of wall time
             drv.write(MotorSetpoints(goal, clock.now_ns()))
@@ -30,6 +31,7 @@ def test_the_virtual_scope_moves_through_each_link_on_a_simulated_clock(kind):
         assert state.positions_rad == pytest.approx(plant, abs=0.003)
     with world_lock(scope):
         assert scope.plant.torque is False  # leaving the block disabled the motors
+    assert "advance_to" not in vars(scope.plant)  # and the plant is as it was
 
 
 def test_unknown_kind_is_a_config_error():

@@ -28,7 +28,7 @@ HELP = "motor backends: write+read cycle time over each simulated link (4 motors
 N_MOTORS = 4
 
 
-def _cycle_fn(drv):
+def _cycle_fn(drv, faults: list[int]):
     k = [0]
 
     def cycle():
@@ -37,9 +37,8 @@ def _cycle_fn(drv):
         k[0] += 1
         g = 0.2 * math.sin(k[0] * 0.01)
         drv.write(MotorSetpoints((g, -g, 0.5 * g, 0.1)))
-        state = drv.read()
-        if not state.ok:
-            raise RuntimeError(f"bench cycle faulted: {state.detail}")
+        if not drv.read().ok:
+            faults[0] += 1  # counted and reported: a figure with faults is not a clean one
 
     return cycle
 
@@ -66,7 +65,8 @@ def _measure(kind: str, repeats: int, **options) -> dict[str, float]:
     with start_simulated_drives(kind, N_MOTORS, **options) as drv:
         drv.enable()
         cpu0 = time.process_time()
-        samples = time_calls(_cycle_fn(drv), repeats, warmup=20)
+        faults = [0]
+        samples = time_calls(_cycle_fn(drv, faults), repeats, warmup=20)
         cpu = time.process_time() - cpu0
         stats = drv.stats()
     out = percentiles_ms(samples)
@@ -76,6 +76,7 @@ def _measure(kind: str, repeats: int, **options) -> dict[str, float]:
     out["cycle_ms_p99"] = out["ms_p99"]
     out["cycles"] = float(len(samples))
     out["retries"] = float(stats.get("retries", 0))
+    out["faulted_cycles"] = float(faults[0])
     return out
 
 
