@@ -53,6 +53,7 @@ class DxlLink:
             except (AttributeError, OSError, ValueError, NotImplementedError):
                 pass
         self.parser = dxl.Parser()
+        self._packets: list[dxl.Packet] = []
         self.counters = {"transactions": 0, "timeouts": 0, "retries": 0, "status_errors": 0, "stray_packets": 0}
 
     def close(self) -> None:
@@ -91,7 +92,7 @@ class DxlLink:
     def transact(self, pkt: bytes, ids: tuple[int, ...] | list[int], timeout_s: float) -> dict[int, dxl.Packet]:
         """Send ``pkt``, return the status packets of ``ids`` (fewer if the deadline passes)."""
         self.counters["transactions"] += 1
-        self._packets: list[dxl.Packet] = []
+        self._packets = []
         self.send(pkt)
         want = set(ids)
         got: dict[int, dxl.Packet] = {}

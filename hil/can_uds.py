@@ -96,6 +96,7 @@ class UdsHub:
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._server.bind(path)
         self._server.listen(16)
+        self._server.setblocking(False)
         self._clients: list[socket.socket] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="can-uds-hub", daemon=True)
@@ -115,8 +116,7 @@ class UdsHub:
                 continue
             for s in ready:
                 if s is self._server:
-                    conn, _ = self._server.accept()
-                    self._clients.append(conn)
+                    self._accept_all()
                     continue
                 try:
                     raw = s.recv(64)
@@ -134,6 +134,15 @@ class UdsHub:
                             self.overruns += 1  # that reader is not keeping up: it loses the frame
                         except OSError:
                             self._drop(c)
+
+    def _accept_all(self) -> None:
+        # every node that has connected joins before the next frame is relayed
+        while True:
+            try:
+                conn, _ = self._server.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            self._clients.append(conn)
 
     def _drop(self, s: socket.socket) -> None:
         if s in self._clients:
