@@ -153,7 +153,7 @@ class DynamixelDriver(Driver):
             return
         self.link = DxlLink(self.cfg.port, self.cfg.baud, self.cfg.low_latency)
         try:
-            missing = [i for i in self.ids if i not in self._retry(lambda i=i: dxl.ping(i), [i])]
+            missing = [i for i in self.ids if i not in self._retry(lambda _, i=i: dxl.ping(i), [i])]
             if missing:
                 raise DriverError(f"dynamixel: no reply from servo id {', '.join(map(str, missing))} on {self.cfg.port}")
             self._write_all(dxl.ADDR_TORQUE_ENABLE, b"\x00")
@@ -184,7 +184,9 @@ class DynamixelDriver(Driver):
         return self.link
 
     def _retry(self, make, ids) -> dict[int, dxl.Packet]:
-        """Up to 1 + retries attempts, until every servo in ``ids`` answered."""
+        """Up to 1 + retries attempts, until every servo in ``ids`` answered.
+
+        ``make(todo)`` builds the packet for the servos still missing."""
         link = self._need_link()
         got: dict[int, dxl.Packet] = {}
         for attempt in range(self.cfg.retries + 1):
@@ -192,7 +194,7 @@ class DynamixelDriver(Driver):
                 link.counters["retries"] += 1
                 link.drain()
             todo = [i for i in ids if i not in got]
-            got.update(link.transact(make(), todo, self._timeout))
+            got.update(link.transact(make(todo), todo, self._timeout))
             if all(i in got for i in ids):
                 break
         self._last_io = time.monotonic()
@@ -201,7 +203,7 @@ class DynamixelDriver(Driver):
     def _write_all(self, address: int, data: bytes) -> None:
         """WRITE one register of every servo, checking each status packet."""
         for i in self.ids:
-            got = self._retry(lambda i=i: dxl.write(i, address, data), [i])
+            got = self._retry(lambda _, i=i: dxl.write(i, address, data), [i])
             if i not in got:
                 raise DriverError(f"dynamixel: servo {i}: no reply writing address {address}")
             err = got[i].error & 0x7F
@@ -209,7 +211,7 @@ class DynamixelDriver(Driver):
                 raise DriverError(f"dynamixel: servo {i}: writing address {address}: {dxl.describe_error(err)}")
 
     def _read_reg(self, dxl_id: int, address: int, length: int) -> bytes | None:
-        got = self._retry(lambda: dxl.read(dxl_id, address, length), [dxl_id])
+        got = self._retry(lambda _: dxl.read(dxl_id, address, length), [dxl_id])
         p = got.get(dxl_id)
         return p.data if p is not None and len(p.data) == length else None
 
@@ -249,7 +251,7 @@ class DynamixelDriver(Driver):
         for i in self.ids:
             hw = self._read_reg(i, dxl.ADDR_HARDWARE_ERROR, 1)
             if hw and hw[0]:
-                self._retry(lambda i=i: dxl.reboot(i), [i])
+                self._retry(lambda _, i=i: dxl.reboot(i), [i])
                 self._wait_ping(i)
         self._write_all(dxl.ADDR_BUS_WATCHDOG, b"\x00")
         self._fault, self._detail, self._per_motor = DriveFault.NONE, "", ()
@@ -276,7 +278,7 @@ class DynamixelDriver(Driver):
 
     def _sync_read(self):
         """(positions, velocities, status errors) in counts / 0.229 rpm units, or None."""
-        got = self._retry(lambda: dxl.sync_read(self.ids, dxl.ADDR_PRESENT_VELOCITY, 8), self.ids)
+        got = self._retry(lambda todo: dxl.sync_read(todo, dxl.ADDR_PRESENT_VELOCITY, 8), self.ids)
         if len(got) < len(self.ids) or any(len(got[i].data) != 8 for i in self.ids):
             return None
         pos = [_i32(got[i].data, 4) for i in self.ids]
@@ -336,8 +338,9 @@ class DynamixelDriver(Driver):
             enabled=self.enabled,
             fault=self._fault,
             detail=self._detail,
-            per_motor_faults=self._per_motor or tuple(
-                dxl.describe_error(bad[i]) if i in bad else "" for i in self.ids if bad),
+            # a latched fault names its servos; otherwise this reply's status errors, if any
+            per_motor_faults=self._per_motor or (
+                tuple(dxl.describe_error(bad.get(i, 0)) if i in bad else "" for i in self.ids) if bad else ()),
         )
 
     def stats(self) -> dict[str, int]:
