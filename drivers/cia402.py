@@ -310,6 +310,7 @@ class Cia402Driver(Driver):
         while True:
             late = self._cycle()
             if late:
+                self._disable_quietly()  # no drive is left half-enabled
                 raise DriverError(f"cia402: node {', '.join(map(str, late))}: no TPDO while enabling")
             states = self._states()
             if all(s is State.OPERATION_ENABLED for s in states.values()):
