@@ -217,8 +217,8 @@ class DriveSim:
             elif not new:
                 self.setpoint_ack = False
 
-    def fault(self, code: int, persistent: bool = False) -> None:
-        """Fault reaction: stop, then FAULT; EMCY with the code."""
+    def fault(self, code: int, persistent: bool = False, at: float | None = None) -> None:
+        """Fault reaction: stop, then FAULT; EMCY with the code. ``at``: when it happened."""
         if self.state is State.FAULT:
             self.fault_persistent |= persistent
             return
@@ -226,7 +226,7 @@ class DriveSim:
         self._stop_motion()
         self.error_code = code
         self.fault_persistent = persistent
-        self.fault_at = time.monotonic()
+        self.fault_at = time.monotonic() if at is None else at
         self.state = State.FAULT
         self.owner.emcy(self, code)
 
@@ -469,10 +469,15 @@ class Cia402BusSim:
             d.hb_strikes += 1
             if d.hb_strikes >= 2:
                 d.hb_strikes = 0
+                # The drive's own firmware faults at the deadline, however late this thread
+                # noticed: move it up to then, fault it there.
+                deadline = d.last_heartbeat + ms / 1000.0
                 d.last_heartbeat = None  # one fault per loss; monitoring resumes on the next heartbeat
                 if d.state is not State.FAULT:
                     self.counters["heartbeat_faults"] += 1
-                    d.fault(sm.EMCY_HEARTBEAT)
+                    if self.world is None:
+                        d.advance(max(0.0, deadline - self._last))
+                    d.fault(sm.EMCY_HEARTBEAT, at=deadline)
                     self._torque_changed()
 
     # -- test helpers -------------------------------------------------------------------

@@ -227,14 +227,19 @@ class DxlBusSim:
 
     def _tick(self) -> None:
         now = time.monotonic()
-        dt, self._last = now - self._last, now
         for s in self.servos.values():
             wd = s.table[dxl.ADDR_BUS_WATCHDOG]
-            if s.torque and 0 < wd < 0x80 and now - s.last_rx > wd * dxl.WATCHDOG_UNIT_MS / 1000.0:
-                self._trip(s, now)
+            deadline = s.last_rx + wd * dxl.WATCHDOG_UNIT_MS / 1000.0
+            if s.torque and 0 < wd < 0x80 and now > deadline:
+                # A servo's MCU is never descheduled: it stops at the deadline itself, even
+                # when this thread runs late. Move it up to then, stop it there.
+                if self.world is None:
+                    s.advance(max(0.0, deadline - self._last))
+                self._trip(s, deadline)
+        dt, self._last = now - self._last, now
         if self.world is None:
             for s in self.servos.values():
-                s.advance(dt)
+                s.advance(dt)  # a tripped servo stays where it stopped
 
     def _trip(self, s: ServoSim, now: float) -> None:
         s.table[dxl.ADDR_BUS_WATCHDOG] = 0xFF

@@ -31,6 +31,9 @@ def bus():
 
 
 def make(sim, **kw):
+    # A lenient bus watchdog, so a busy test machine cannot stop the servos behind a test's
+    # back; the watchdog tests use the production value.
+    kw.setdefault("watchdog_ms", 500)
     return DynamixelDriver(4, port=sim.port, ids=(1, 2, 3, 4), **kw)
 
 
@@ -40,7 +43,7 @@ def test_enable_move_read_disable_through_the_pty(bus):
         drv.enable()
         assert all(bus.snapshot(i)["torque"] for i in (1, 2, 3, 4))
         assert bus.snapshot(1)["mode"] == dxl.OP_EXTENDED_POSITION
-        assert bus.snapshot(1)["watchdog"] == 3  # 60 ms in 20 ms units
+        assert bus.snapshot(1)["watchdog"] == 25  # 500 ms in 20 ms units
 
         def arrived():
             drv.write(MotorSetpoints(goal))
@@ -120,7 +123,7 @@ def test_pty_closed_mid_run_raises_a_typed_error_fast_and_hold_goes_safe(bus):
 
 
 def test_bus_watchdog_stops_the_servo_when_we_go_quiet(bus):
-    with make(bus, profile_velocity_rad_s=2.0) as drv:
+    with make(bus, profile_velocity_rad_s=2.0, watchdog_ms=60) as drv:
         drv.enable()
         drv.write(MotorSetpoints((50.0,) * 4))  # a long move
         assert poll(lambda: bus.snapshot(1)["vel"] > 0)
@@ -180,7 +183,7 @@ def test_bulk_read_and_read_answer_from_the_control_table(bus):
         got = drv.link.transact(dxl.bulk_read([(1, dxl.ADDR_TORQUE_ENABLE, 1), (3, dxl.ADDR_MODEL_NUMBER, 2)]),
                                 [1, 3], 0.05)
         assert got[1].data == b"\x01" and got[3].data == (1020).to_bytes(2, "little")
-        assert drv._read_reg(2, dxl.ADDR_BUS_WATCHDOG, 1) == b"\x03"
+        assert drv._read_reg(2, dxl.ADDR_BUS_WATCHDOG, 1) == b"\x19"
 
 
 def test_unknown_instruction_gets_an_instruction_error(bus):
