@@ -87,13 +87,16 @@ def run(args) -> dict[str, dict[str, float]]:
     from endolock.hil.can_uds import UdsHub
 
     repeats = 300 if args.quick else 3000
+    # The cycle is timed with lenient watchdogs, so a busy host cannot trip them mid-run;
+    # the production watchdogs are what sigkill_stop_ms measures.
+    dxl_opts, can_opts = {"watchdog_ms": 500}, {"consumer_ms": 500}
     results = {}
-    results["dynamixel-pty"] = {**_measure("dynamixel", repeats), "wire_ms": _dxl_wire_ms()}
-    results["cia402-virtual"] = {**_measure("cia402", repeats), "wire_ms": _can_wire_ms()}
+    results["dynamixel-pty"] = {**_measure("dynamixel", repeats, **dxl_opts), "wire_ms": _dxl_wire_ms()}
+    results["cia402-virtual"] = {**_measure("cia402", repeats, **can_opts), "wire_ms": _can_wire_ms()}
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "can.sock")
         with UdsHub(path):
-            results["cia402-uds"] = {**_measure("cia402", repeats, interface="uds", channel=path),
+            results["cia402-uds"] = {**_measure("cia402", repeats, interface="uds", channel=path, **can_opts),
                                      "wire_ms": _can_wire_ms()}
     results["sim"] = _measure("sim", repeats)
     results["sim"]["load_avg_1min"] = os.getloadavg()[0]  # how busy the machine was
