@@ -182,6 +182,7 @@ class DriveSim:
         if s is State.FAULT:
             if cw & sm.CW_FAULT_RESET and not prev & sm.CW_FAULT_RESET and not self.fault_persistent:
                 self.state, self.error_code = State.SWITCH_ON_DISABLED, 0  # transition 15
+                self.fault_at = None
                 self.owner.emcy(self, 0x0000)
             return
         if s in (State.FAULT_REACTION_ACTIVE, State.NOT_READY_TO_SWITCH_ON):

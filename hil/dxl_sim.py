@@ -205,7 +205,8 @@ class DxlBusSim:
 
     # -- the serving loop -----------------------------------------------------------
     def serve(self) -> None:
-        while not self._stop.is_set() and self.connected:
+        while self.connected:
+            stopping = self._stop.is_set()  # one last pass: what was sent before stop() counts
             try:
                 ready, _, _ = select.select([self.master_fd], [], [], self.tick_s)
                 data = b""
@@ -224,6 +225,8 @@ class DxlBusSim:
                     for pkt in self.parser.feed(data):
                         self._handle(pkt)
                 self._tick()
+            if stopping:
+                return
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -365,6 +368,8 @@ class DxlBusSim:
             return err
         was_on = s.torque
         s.table[addr:addr + len(data)] = data
+        if addr <= dxl.ADDR_BUS_WATCHDOG < addr + len(data) and not s.watchdog_tripped:
+            s.watchdog_tripped_at = None  # cleared (or re-armed) by the master
         if s.torque != was_on:
             if s.torque:  # start from where we are: no jump
                 self._refresh()

@@ -27,11 +27,13 @@ from endolock.types import MotorSetpoints
 """
 
 _LOOP = """
+from endolock.types import DriveFault
 d.open(); d.enable()
 k = 0
 while True:
     d.write(MotorSetpoints((100.0,) * 4))  # far away: the motors keep moving towards it
-    d.read()
+    if d.read().fault is DriveFault.WATCHDOG:  # this process was starved on a busy host
+        d.fault_reset(); d.enable()
     k += 1
     if k == 10:
         print("moving", flush=True)
@@ -88,7 +90,8 @@ def sigkill_stop(kind: str) -> dict:
         with DxlBusSim(ids) as sim:
             proc = _spawn(kind, sim.port)
             try:
-                moving = poll(lambda: sim.snapshot(1)["vel"] > 0, 2.0)
+                moving = poll(lambda: all(sim.snapshot(i)["vel"] > 0 and not sim.snapshot(i)["tripped_at"]
+                                          for i in ids), 5.0)
             finally:
                 t_kill = _kill(proc)
             stopped = poll(lambda: all(sim.snapshot(i)["tripped_at"] for i in ids), 1.0)
@@ -103,7 +106,8 @@ def sigkill_stop(kind: str) -> dict:
             with UdsHub(path), Cia402BusSim(ids, interface="uds", channel=path) as sim:
                 proc = _spawn(kind, path)
                 try:
-                    moving = poll(lambda: sim.snapshot(1)["vel"] > 0, 2.0)
+                    moving = poll(lambda: all(sim.snapshot(i)["vel"] > 0 and sim.snapshot(i)["fault_at"] is None
+                                              for i in ids), 5.0)
                 finally:
                     t_kill = _kill(proc)
                 stopped = poll(lambda: all(sim.snapshot(i)["state"] is State.FAULT for i in ids), 1.0)
