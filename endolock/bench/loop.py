@@ -13,7 +13,7 @@ def run(args) -> dict:
 
     seconds = 4.0 if args.quick else 20.0
     out = {}
-    for drives in ("sim",):
+    for drives in ("sim", "dynamixel", "cia402"):  # the same loop through each link
         s = run_demo(with_overrides(default_config(), seconds=seconds, seed=args.seed), drives=drives)
         cycle = s["stages"]["cycle"]
         row = {
