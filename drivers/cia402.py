@@ -77,11 +77,6 @@ class Cia402Driver(Driver):
     def __init__(self, n_motors: int = 4, config: Cia402Config | None = None,
                  clock: Clock | None = None, network=None, **overrides: Any) -> None:
         super().__init__(n_motors)
-        # the shape of asdict(DriversConfig): this backend's section by name, the other's ignored
-        section = overrides.pop("cia402", None)
-        overrides.pop("dynamixel", None)
-        if config is None and section is not None:
-            config = section if isinstance(section, Cia402Config) else Cia402Config(**section)
         cfg = config or Cia402Config()
         if overrides:
             cfg = dataclasses.replace(cfg, **overrides)

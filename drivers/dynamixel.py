@@ -129,11 +129,6 @@ class DynamixelDriver(Driver):
     def __init__(self, n_motors: int = 4, config: DynamixelConfig | None = None,
                  clock: Clock | None = None, **overrides: Any) -> None:
         super().__init__(n_motors)
-        # the shape of asdict(DriversConfig): this backend's section by name, the other's ignored
-        section = overrides.pop("dynamixel", None)
-        overrides.pop("cia402", None)
-        if config is None and section is not None:
-            config = section if isinstance(section, DynamixelConfig) else DynamixelConfig(**section)
         cfg = config or DynamixelConfig()
         if overrides:
             import dataclasses

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from endolock.clock import Clock, MonotonicClock, SimClock
 from endolock.config import Config
 from endolock.controllers.chain import make_controller
-from endolock.drivers.base import Driver, open_driver
+from endolock.drivers.base import Driver, driver_from_config, open_driver
 from endolock.loop import Loop
 from endolock.pipeline import LockSystem, TargetPick
 from endolock.safety import SafetyFilter
@@ -82,17 +82,9 @@ def _driver(cfg: Config, clock: Clock, scope, drives: str | None, stack: context
     if backend == "sim":
         driver = open_driver("sim", n_motors=n, world=scope, clock=clock)
     else:
-        driver = open_driver(backend, **_backend_options(cfg))
+        driver = driver_from_config(cfg.drivers, clock=clock)
     stack.enter_context(driver)
     return driver
-
-
-def _backend_options(cfg: Config) -> dict:
-    from dataclasses import asdict
-
-    options = asdict(cfg.drivers)
-    options.pop("backend")
-    return options
 
 
 def _pose_monitor(cfg: Config, focal: float, width: int, height: int):

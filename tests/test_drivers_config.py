@@ -56,13 +56,9 @@ def test_driver_from_config_builds_the_named_backend_with_its_section():
             assert drv.read().ok
 
 
-def test_open_driver_accepts_the_flattened_drivers_section():
-    from dataclasses import asdict
-
-    from endolock.drivers.base import open_driver
+def test_each_backend_gets_its_own_section_from_the_deployment_file():
+    import dataclasses
 
     cfg = parse_config('[drivers.dynamixel]\nids = [7, 8, 9, 10]\n[drivers.cia402]\nnode_ids = [3, 4, 5, 6]\n').drivers
-    options = asdict(cfg)
-    options.pop("backend")
-    assert open_driver("dynamixel", **options).ids == (7, 8, 9, 10)
-    assert open_driver("cia402", **options).ids == (3, 4, 5, 6)
+    assert driver_from_config(dataclasses.replace(cfg, backend="dynamixel")).ids == (7, 8, 9, 10)
+    assert driver_from_config(dataclasses.replace(cfg, backend="cia402")).ids == (3, 4, 5, 6)
