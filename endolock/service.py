@@ -59,7 +59,7 @@ def build(cfg: Config, *, realtime: bool | None = None, drives: str | None = Non
         chain = make_controller(cfg.controller, focal, (width / 2, height / 2))
         safety = SafetyFilter(cfg.safety.position_limit_rad, cfg.safety.rate_limit_rad_s,
                               cfg.safety.stale_frame_s, cfg.safety.lost_target_action)
-        tracker = make_tracker(cfg.vision.tracker)
+        tracker = make_tracker(cfg.vision.tracker, **cfg.vision.tracker_options(), calibration=_calibration(cfg))
         system = LockSystem(source, tracker, chain, driver, safety, spans, pick_target)
         loop = Loop(clock, cfg.loop.rate_hz, system, spans)
         return Assembly(cfg, clock, loop, system, scope, stack)
@@ -101,6 +101,14 @@ def _intrinsics(cfg: Config, source) -> tuple[float, int, int]:
     # Without a calibration, a typical scope's ~100° field of view.
     width, height = source.width or cfg.camera.width, source.height or cfg.camera.height
     return width / 2 / 1.19, width, height
+
+
+def _calibration(cfg: Config):
+    if not cfg.vision.calibration:
+        return None
+    from endolock.calibration import load_calibration
+
+    return load_calibration(cfg.vision.calibration)
 
 
 def _ground_truth_pick(scope) -> TargetPick:

@@ -54,6 +54,56 @@ def draw_polyp(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float
     tex[y0:y1, x0:x1] = np.clip(blended, 0, 255).astype(np.uint8)
 
 
+TEXTURES = ("mucosa", "vascular", "folds", "pale")
+TARGETS = ("polyp", "flat")
+
+
+def make_texture(kind: str, size_px: int, rng: np.random.Generator) -> np.ndarray:
+    """One of several tissue looks (BGR uint8), chosen by name."""
+    if kind not in TEXTURES:
+        raise ValueError(f"texture {kind!r}: expected one of {', '.join(TEXTURES)}")
+    tex = mucosa_texture(size_px, rng)
+    if kind == "vascular":  # denser, thinner, darker vessels
+        vessels = np.zeros((size_px, size_px), np.uint8)
+        for _ in range(size_px // 15):
+            pts = np.cumsum(rng.normal(0, 18, (16, 2)), axis=0) + rng.uniform(0, size_px, 2)
+            cv2.polylines(vessels, [pts.astype(np.int32)], False, 255, int(rng.integers(1, 3)), cv2.LINE_AA)
+        v = cv2.GaussianBlur(vessels, (0, 0), 0.8).astype(np.float32)[..., None] / 255.0
+        tex = np.clip(tex * (1.0 - 0.5 * v * np.array([0.5, 0.7, 0.2], np.float32)), 0, 255).astype(np.uint8)
+    elif kind == "folds":  # haustral folds: broad bright ridges with dark grooves
+        yy, xx = np.mgrid[0:size_px, 0:size_px].astype(np.float32)
+        ang = rng.uniform(0, np.pi)
+        u = xx * np.cos(ang) + yy * np.sin(ang)
+        period = rng.uniform(90, 160)
+        shade = 0.75 + 0.25 * np.sin(2 * np.pi * u / period + 0.3 * np.sin(yy / 70.0))
+        tex = np.clip(tex.astype(np.float32) * shade[..., None], 0, 255).astype(np.uint8)
+    elif kind == "pale":  # low contrast, smoother mucosa
+        f = cv2.GaussianBlur(tex, (0, 0), 1.2).astype(np.float32)
+        m = f.mean(axis=(0, 1), keepdims=True)
+        tex = np.clip(m + 0.6 * (f - m) + 15, 0, 255).astype(np.uint8)
+    return tex
+
+
+def draw_flat_lesion(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float,
+                     rng: np.random.Generator) -> None:
+    """A flat, irregularly bounded, paler and granular patch (a flat adenoma look)."""
+    h, w = tex.shape[:2]
+    cx, cy = centre_px
+    r = int(math.ceil(radius_px * 1.4))
+    x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
+    y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    ang = np.arctan2(yy - cy, xx - cx)
+    wobble = 1.0 + sum(rng.uniform(0.04, 0.1) * np.cos(k * ang + rng.uniform(0, 6.3)) for k in (2, 3, 5))
+    d = np.hypot(xx - cx, yy - cy) / (radius_px * wobble)
+    inside = np.clip((1.05 - d) * 8, 0, 1)[..., None]
+    grain = cv2.resize(rng.standard_normal((max(2, r // 3), max(2, r // 3))).astype(np.float32),
+                       (x1 - x0, y1 - y0), interpolation=cv2.INTER_CUBIC)[..., None]
+    colour = np.array([140, 150, 205], np.float32)[None, None, :] + 30 * grain
+    patch = tex[y0:y1, x0:x1].astype(np.float32)
+    tex[y0:y1, x0:x1] = np.clip(patch * (1 - 0.8 * inside) + 0.8 * inside * colour, 0, 255).astype(np.uint8)
+
+
 class BoardScene:
     """The board lies in the plane z = distance_mm of the world (= straight-tip camera)
     frame, its centre on the optical axis when the board is at rest."""
@@ -65,16 +115,21 @@ class BoardScene:
         target_radius_mm: float,
         seed: int = 0,
         size_mm: float = 200.0,
+        texture: str = "mucosa",
+        target: str = "polyp",
     ) -> None:
         rng = np.random.default_rng(seed)
         self.distance_mm = distance_mm
         self.target_mm = target_mm
         self.target_radius_mm = target_radius_mm
         self.size_px = int(size_mm / MM_PER_TEXEL)
-        self.texture = mucosa_texture(self.size_px, rng)
+        self.texture = make_texture(texture, self.size_px, rng)
         c = self.size_px / 2
-        draw_polyp(self.texture, (c + target_mm[0] / MM_PER_TEXEL, c + target_mm[1] / MM_PER_TEXEL),
-                   target_radius_mm / MM_PER_TEXEL, rng)
+        if target not in TARGETS:
+            raise ValueError(f"target {target!r}: expected one of {', '.join(TARGETS)}")
+        draw = draw_polyp if target == "polyp" else draw_flat_lesion
+        draw(self.texture, (c + target_mm[0] / MM_PER_TEXEL, c + target_mm[1] / MM_PER_TEXEL),
+             target_radius_mm / MM_PER_TEXEL, rng)
         s = MM_PER_TEXEL
         self._texel_to_board = np.array([[s, 0, -c * s], [0, s, -c * s], [0, 0, 1]], np.float64)
 

@@ -1,0 +1,158 @@
+"""Tracking section: ``default``, ``seed002`` and ``mil`` on the whole synthetic suite, in
+one run, on one thread, on the same frames.
+
+Per profile: RMSE (px, over every frame after the lock, whatever the status: a rejected or
+lost frame reports a position too and the loop may act on it), ICC(2,1) with the ground
+truth (absolute agreement, x and y stacked, in %, as source C reports it), lost fraction,
+false-lock frames (status ``tracking`` while more than one target radius from the truth),
+re-acquisition time (mean seconds from the first lost frame of a loss to the next correct
+tracking frame), ms per frame. Whole-suite aggregates sit at the top of each method.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from endolock.bench._stats import percentiles_ms
+from endolock.types import Frame, TrackStatus
+
+SECTION = "tracking"
+HELP = "target trackers on the synthetic suite: RMSE, ICC, lost, false locks, speed"
+METHODS = ("default", "seed002", "mil")
+QUICK_PROFILES = ("circle", "horizontal_incr", "blur", "instrument", "rotation", "zoom")
+
+
+@dataclass
+class Run:
+    x: np.ndarray
+    y: np.ndarray
+    status: list[str]
+    ns: list[int]
+
+
+def track_sequence(method: str, seq, tracker=None) -> Run:
+    """Lock on frame 0 at the true circle, then one update per frame."""
+    from endolock.vision.trackers import make_tracker
+
+    tr = tracker or make_tracker(method)
+    g0 = seq.truth[0]
+    period = round(1e9 / seq.fps)
+    tr.init(Frame(seq.frames[0], 0, 0, seq.name), g0.x_px, g0.y_px, g0.radius_px)
+    xs, ys, st, ns = [g0.x_px], [g0.y_px], ["tracking"], []
+    for k in range(1, len(seq.frames)):
+        f = Frame(seq.frames[k], k * period, k, seq.name)
+        t0 = time.perf_counter_ns()
+        obs = tr.update(f)
+        ns.append(time.perf_counter_ns() - t0)
+        xs.append(obs.x_px)
+        ys.append(obs.y_px)
+        st.append(str(obs.status))
+    return Run(np.asarray(xs), np.asarray(ys), st, ns)
+
+
+def icc_2_1(a: np.ndarray, b: np.ndarray) -> float:
+    """ICC(2,1) of two raters over n subjects (Shrout & Fleiss), absolute agreement."""
+    data = np.column_stack([a, b]).astype(np.float64)
+    n, k = data.shape
+    if n < 2:
+        return float("nan")
+    grand = data.mean()
+    msr = k * ((data.mean(axis=1) - grand) ** 2).sum() / (n - 1)
+    msc = n * ((data.mean(axis=0) - grand) ** 2).sum() / (k - 1)
+    sse = ((data - data.mean(axis=1, keepdims=True) - data.mean(axis=0, keepdims=True) + grand) ** 2).sum()
+    mse = sse / ((n - 1) * (k - 1))
+    denom = msr + (k - 1) * mse + k * (msc - mse) / n
+    return float((msr - mse) / denom) if denom > 0 else float("nan")
+
+
+def score(run: Run, seq) -> dict:
+    gx = np.array([g.x_px for g in seq.truth])
+    gy = np.array([g.y_px for g in seq.truth])
+    gr = np.array([g.radius_px for g in seq.truth])
+    err = np.hypot(run.x - gx, run.y - gy)[1:]
+    st = np.array(run.status[1:])
+    tracking = st == TrackStatus.TRACKING.value
+    lost = st == TrackStatus.LOST.value
+    false_lock = tracking & (err > gr[1:])
+    # Re-acquisition: from the first lost frame of each loss to the next correct tracking frame.
+    reacq, failed, k = [], 0, 0
+    while k < len(st):
+        if lost[k]:
+            j = k
+            while j < len(st) and not (tracking[j] and err[j] <= gr[1 + j]):
+                j += 1
+            if j < len(st):
+                reacq.append((j - k) / seq.fps)
+            else:
+                failed += 1
+            k = j
+        k += 1
+    return {
+        "rmse_px": float(np.sqrt(np.mean(err**2))),
+        "icc_pct": 100.0 * icc_2_1(np.concatenate([run.x, run.y]), np.concatenate([gx, gy])),
+        "lost_fraction": float(lost.mean()),
+        "rejected_fraction": float((st == TrackStatus.REJECTED.value).mean()),
+        "false_lock_frames": int(false_lock.sum()),
+        "reacq_s": float(np.mean(reacq)) if reacq else float("nan"),
+        "losses_not_recovered": failed,
+        **percentiles_ms(run.ns),
+        "_sq": err**2,
+        "_lost": int(lost.sum()),
+        "_n": len(st),
+    }
+
+
+def suite(quick: bool) -> list[str]:
+    from endolock.hil.synth_target import PROFILES
+
+    return list(QUICK_PROFILES) if quick else list(PROFILES)
+
+
+def run(args) -> dict:
+    from endolock.hil.synth_target import PROFILES, make_sequence
+
+    quick = bool(getattr(args, "quick", False))
+    seed = int(getattr(args, "seed", 0) or 0)
+    frames = 40 if quick else 100
+    per: dict[str, dict[str, dict]] = {m: {} for m in METHODS}
+    ns_all: dict[str, list[int]] = {m: [] for m in METHODS}
+    ns_640: dict[str, list[int]] = {m: [] for m in METHODS}
+    for i, name in enumerate(suite(quick)):
+        seq = make_sequence(name, seed=seed + i, frames=frames)
+        for m in METHODS:
+            r = track_sequence(m, seq)
+            per[m][name] = score(r, seq)
+            ns_all[m] += r.ns
+            if (seq.width, seq.height) == (640, 480):
+                ns_640[m] += r.ns
+    out: dict[str, dict] = {}
+    for m in METHODS:
+        profs = per[m]
+        sq = np.concatenate([p["_sq"] for p in profs.values()])
+        clean = [n for n in profs if PROFILES[n].clean]
+        sq_clean = np.concatenate([profs[n]["_sq"] for n in clean]) if clean else np.zeros(0)
+        reacq = [p["reacq_s"] for p in profs.values() if not math.isnan(p["reacq_s"])]
+        t = percentiles_ms(ns_all[m])
+        t640 = percentiles_ms(ns_640[m])
+        out[m] = {
+            "ms_p50": t["ms_p50"],
+            "ms_p99": t["ms_p99"],
+            "ms_p50_640x480": t640["ms_p50"],
+            "rmse_px": float(np.sqrt(sq.mean())),
+            "rmse_clean_px": float(np.sqrt(sq_clean.mean())) if sq_clean.size else float("nan"),
+            "rmse_clean_worst_px": max((profs[n]["rmse_px"] for n in clean), default=float("nan")),
+            "lost_fraction": sum(p["_lost"] for p in profs.values()) / sum(p["_n"] for p in profs.values()),
+            "false_lock_frames": int(sum(p["false_lock_frames"] for p in profs.values())),
+            "icc_pct_median": float(np.median([p["icc_pct"] for p in profs.values()])),
+            "reacq_s": float(np.mean(reacq)) if reacq else float("nan"),
+            "frames": int(sum(p["_n"] for p in profs.values())),
+            "profiles": {n: {k: v for k, v in p.items() if not k.startswith("_")} for n, p in profs.items()},
+        }
+    d, s = out["default"], out["seed002"]
+    d["speedup_vs_seed002"] = s["ms_p50"] / d["ms_p50"] if d["ms_p50"] > 0 else float("nan")
+    d["rmse_ratio_vs_seed002"] = d["rmse_px"] / s["rmse_px"] if s["rmse_px"] > 0 else float("nan")
+    return out
