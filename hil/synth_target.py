@@ -12,6 +12,9 @@ Output folder: ``frames/NNNNNN.png`` (or ``video.avi`` with ``--video``), ``grou
 (frame,t_s,x_px,y_px,radius_px,angle_rad,scale,occluded), ``poses.tum`` (camera pose in
 the board's world frame, metres + unit quaternion), ``camera.yaml`` (OpenCV FileStorage),
 ``sequence.json`` (profile, seed, size, the lock circle of frame 0).
+
+Truth is the target at the frame's time; a motion-blurred frame integrates an exposure
+centred on that time, an interlaced frame's truth is the mean of its two fields' targets.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ class CamMotion:
 
     dx_mm: float = 0.0
     dy_mm: float = 0.0
-    dz_mm: float = 0.0
+    dz_mm: float = 0.0  # change of the distance to the board
     roll_rad: float = 0.0
 
 
@@ -114,6 +117,14 @@ def m_fast_circle(t, d):
     return m_circle(t, d, radius=3.0, period=1.2)
 
 
+def m_sweeps(t, d):
+    """A fast circle broken by two quick sweeps of 6 mm in 0.2 s (up to ~25 px per frame):
+    the fast moves of clinical clips that smear the image."""
+    c = m_circle(t, d, radius=2.0, period=1.2)
+    s = _smoothstep((t - 0.3 * d) / 0.2) - _smoothstep((t - 0.65 * d) / 0.16)
+    return CamMotion(dx_mm=c.dx_mm + 6.0 * s, dy_mm=c.dy_mm - 2.5 * s)
+
+
 def m_zoom(t, d):  # in to ×1.6 and out to ×0.73 of the start scale, with a slow drift
     u = t / d
     dz = -15.0 * math.sin(2 * math.pi * u) if u < 0.5 else 15.0 * math.sin(2 * math.pi * (u - 0.5))
@@ -136,7 +147,7 @@ def m_clinical(t, d):
 
 
 def m_wild(t, d):
-    c = m_fast_circle(t, d)
+    c = m_sweeps(t, d)
     z = m_zoom(t, d)
     return CamMotion(c.dx_mm, c.dy_mm, 0.6 * z.dz_mm, math.radians(40) * math.sin(math.pi * t / d))
 
@@ -160,7 +171,7 @@ PROFILES: dict[str, Profile] = {
     "vertical_incr": Profile(m_vertical_incr, clean=True, doc="periodic vertical, increasing speed"),
     "circle": Profile(m_circle, clean=True, doc="circular"),
     # source C's clinical disturbances, one at a time
-    "blur": Profile(m_fast_circle, Disturbances(motion_blur=1.0), doc="fast circle with full-frame motion blur"),
+    "blur": Profile(m_sweeps, Disturbances(motion_blur=1.0), doc="fast circle and quick sweeps, motion blur over the full frame period"),
     "instrument": Profile(m_slow_circle, Disturbances(instrument=True), doc="an instrument sweeps over part of the target"),
     "smoke": Profile(m_slow_circle, Disturbances(smoke=0.75), doc="smoke haze builds up and clears"),
     "specular": Profile(m_slow_circle, Disturbances(specular=6), doc="specular highlights fixed in the image"),
@@ -217,7 +228,7 @@ def _rot_z(a: float) -> np.ndarray:
 
 
 def _camera(m: CamMotion) -> tuple[np.ndarray, np.ndarray]:
-    return _rot_z(m.roll_rad), np.array([m.dx_mm, m.dy_mm, m.dz_mm])
+    return _rot_z(m.roll_rad), np.array([m.dx_mm, m.dy_mm, -m.dz_mm])
 
 
 def generate(profile: str | Profile, seed: int = 0, size: str | None = None, frames: int = 100,
@@ -283,6 +294,10 @@ class _Setup:
         period = 1.0 / FPS
         t = k * period
         gt, pose = self.truth(k, t)
+        if d.interlace:  # the frame shows two fields: its target is their mean
+            g2, _ = self.truth(k, t + 0.5 * period)
+            gt = FrameTruth(k, t, (gt.x_px + g2.x_px) / 2, (gt.y_px + g2.y_px) / 2, (gt.radius_px + g2.radius_px) / 2,
+                            (gt.angle_rad + g2.angle_rad) / 2, (gt.scale + g2.scale) / 2, 0.0)
         if d.motion_blur > 0:  # integrate the exposure, centred on t
             n = 7
             offs = (np.arange(n) / (n - 1) - 0.5) * d.motion_blur * period

@@ -6,7 +6,9 @@ lost frame reports a position too and the loop may act on it), ICC(2,1) with the
 truth (absolute agreement, x and y stacked, in %, as source C reports it), lost fraction,
 false-lock frames (status ``tracking`` while more than one target radius from the truth),
 re-acquisition time (mean seconds from the first lost frame of a loss to the next correct
-tracking frame), ms per frame. Whole-suite aggregates sit at the top of each method.
+tracking frame), ms per frame (wall time, ``ms_*``, and this thread's CPU time,
+``cpu_ms_*``, which a busy machine inflates less). Whole-suite aggregates sit at the top of
+each method; per-profile figures under ``profiles``.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ class Run:
     x: np.ndarray
     y: np.ndarray
     status: list[str]
-    ns: list[int]
+    ns: list[int]  # wall time per update (perf_counter)
+    cpu_ns: list[int]  # this thread's CPU time per update: robust to a busy machine
 
 
 def track_sequence(method: str, seq, tracker=None) -> Run:
@@ -42,16 +45,18 @@ def track_sequence(method: str, seq, tracker=None) -> Run:
     g0 = seq.truth[0]
     period = round(1e9 / seq.fps)
     tr.init(Frame(seq.frames[0], 0, 0, seq.name), g0.x_px, g0.y_px, g0.radius_px)
-    xs, ys, st, ns = [g0.x_px], [g0.y_px], ["tracking"], []
+    xs, ys, st, ns, cpu = [g0.x_px], [g0.y_px], ["tracking"], [], []
     for k in range(1, len(seq.frames)):
         f = Frame(seq.frames[k], k * period, k, seq.name)
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         obs = tr.update(f)
         ns.append(time.perf_counter_ns() - t0)
+        cpu.append(time.thread_time_ns() - c0)
         xs.append(obs.x_px)
         ys.append(obs.y_px)
         st.append(str(obs.status))
-    return Run(np.asarray(xs), np.asarray(ys), st, ns)
+    return Run(np.asarray(xs), np.asarray(ys), st, ns, cpu)
 
 
 def icc_2_1(a: np.ndarray, b: np.ndarray) -> float:
@@ -121,12 +126,14 @@ def run(args) -> dict:
     per: dict[str, dict[str, dict]] = {m: {} for m in METHODS}
     ns_all: dict[str, list[int]] = {m: [] for m in METHODS}
     ns_640: dict[str, list[int]] = {m: [] for m in METHODS}
+    cpu_all: dict[str, list[int]] = {m: [] for m in METHODS}
     for i, name in enumerate(suite(quick)):
         seq = make_sequence(name, seed=seed + i, frames=frames)
         for m in METHODS:
             r = track_sequence(m, seq)
             per[m][name] = score(r, seq)
             ns_all[m] += r.ns
+            cpu_all[m] += r.cpu_ns
             if (seq.width, seq.height) == (640, 480):
                 ns_640[m] += r.ns
     out: dict[str, dict] = {}
@@ -138,10 +145,13 @@ def run(args) -> dict:
         reacq = [p["reacq_s"] for p in profs.values() if not math.isnan(p["reacq_s"])]
         t = percentiles_ms(ns_all[m])
         t640 = percentiles_ms(ns_640[m])
+        cpu = percentiles_ms(cpu_all[m])
         out[m] = {
             "ms_p50": t["ms_p50"],
             "ms_p99": t["ms_p99"],
             "ms_p50_640x480": t640["ms_p50"],
+            "cpu_ms_p50": cpu["ms_p50"],
+            "cpu_ms_p99": cpu["ms_p99"],
             "rmse_px": float(np.sqrt(sq.mean())),
             "rmse_clean_px": float(np.sqrt(sq_clean.mean())) if sq_clean.size else float("nan"),
             "rmse_clean_worst_px": max((profs[n]["rmse_px"] for n in clean), default=float("nan")),
@@ -154,5 +164,6 @@ def run(args) -> dict:
         }
     d, s = out["default"], out["seed002"]
     d["speedup_vs_seed002"] = s["ms_p50"] / d["ms_p50"] if d["ms_p50"] > 0 else float("nan")
+    d["cpu_speedup_vs_seed002"] = s["cpu_ms_p50"] / d["cpu_ms_p50"] if d["cpu_ms_p50"] > 0 else float("nan")
     d["rmse_ratio_vs_seed002"] = d["rmse_px"] / s["rmse_px"] if s["rmse_px"] > 0 else float("nan")
     return out

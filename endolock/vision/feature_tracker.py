@@ -29,10 +29,11 @@ from endolock.vision.target_kalman import TargetKalman
 
 class FeatureTracker:
     def __init__(self, preprocess: Preprocessor | None = None, *, region_factor: float = 2.0,
-                 max_points: int = 60, min_points: int = 8, min_inlier_ratio: float = 0.5,
-                 fb_max_px: float = 1.0, ransac_px: float = 1.5, lk_win: int = 21, lk_levels: int = 3,
+                 max_points: int = 60, min_points: int = 8, min_inlier_ratio: float = 0.35,
+                 fb_max_px: float = 1.0, ransac_px: float = 1.5, lk_win: int = 21, lk_levels: int = 2,
                  blur_gate: float = 0.3, lost_after: int = 10, reacquire_after: int = 2,
-                 reacquire_min_inliers: int = 12, accel_px_s2: float = 4000.0) -> None:
+                 reacquire_min_inliers: int = 12, accel_px_s2: float = 4000.0,
+                 key_sharpness: float = 0.6) -> None:
         self.pre = preprocess or Preprocessor(equalize="clahe")
         self.region_factor = region_factor
         self.max_points = max_points
@@ -44,6 +45,13 @@ class FeatureTracker:
                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
         self.lk_win = lk_win
         self.blur_gate = blur_gate
+        self.key_sharpness = key_sharpness
+        self._key = None
+        self._key_fresh = True
+        self._acc = np.eye(3)
+        self._step = np.eye(3)
+        self.good = False
+        self._sharp_now = 0.0
         self.lost_after = lost_after
         self.reacquire_after = reacquire_after
         self.reacquire_min_inliers = reacquire_min_inliers
@@ -116,6 +124,13 @@ class FeatureTracker:
         self._pts = self._detect(gray, mask, box, cx, cy, keep)
         self._cx, self._cy = cx, cy
 
+    def _set_key(self) -> None:
+        """The frame just remembered becomes the keyframe (sharp, consistently tracked)."""
+        gray, box = self._prev
+        self._key = (gray, box, self._pts.copy(), self._cx, self._cy, self.scale, self.angle)
+        self._acc = np.eye(3)
+        self._key_fresh = True
+
     # -- interface ----------------------------------------------------------------------
     def init(self, frame: Frame, x_px: float, y_px: float, radius_px: float) -> None:
         self.r0, self.scale, self.angle = float(radius_px), 1.0, 0.0
@@ -129,6 +144,8 @@ class FeatureTracker:
         self._app_pts, self._app_des = pts[near], (des[near] if des is not None else None)
         self._c0 = (float(x_px), float(y_px))
         self.kalman.reset(x_px, y_px, frame.t_capture_ns)
+        self._set_key()
+        self._step = np.eye(3)
         self.rejected_in_row = 0
         self.status = TrackStatus.TRACKING
 
@@ -146,6 +163,8 @@ class FeatureTracker:
         meas = self._measure(gray, mask, box, px, py)
         if meas is None and self.rejected_in_row + 1 >= self.reacquire_after:
             meas = self._reacquire(frame.image)
+            if meas is not None:
+                self._key = None  # start afresh from the re-acquired view
         if meas is not None:
             mx, my, keep = meas
             if self.status is TrackStatus.LOST or self.rejected_in_row >= self.reacquire_after:
@@ -156,9 +175,15 @@ class FeatureTracker:
                     math.hypot(mx - px, my - py) > 0.5 * self._half() - self.lk_win:
                 gray, mask, box = self._window(frame.image, mx, my)  # re-centre / re-size
             self._remember(gray, mask, box, mx, my, keep)
+            if self.good or self._key is None:
+                self._set_key()
+            else:
+                self._acc = self._step @ self._acc
+                self._key_fresh = False
             self.rejected_in_row = 0
             self.status = TrackStatus.TRACKING
         else:
+            self._key_fresh = False
             self.rejected_in_row += 1
             if self.rejected_in_row >= self.lost_after:
                 self.status = TrackStatus.LOST
@@ -177,7 +202,9 @@ class FeatureTracker:
     # -- measuring ----------------------------------------------------------------------
     def _measure(self, gray, mask, box, px, py):
         self.vectors = np.zeros((0, 4), np.float32)
-        if self._sharpness(gray, px, py, box) < self.blur_gate * self.sharp0 * min(1.0, self.scale):
+        self.good = False
+        self._sharp_now = self._sharpness(gray, px, py, box)
+        if self._sharp_now < self.blur_gate * self.sharp0 * min(1.0, self.scale):
             self.reason = "blur"
             return None
         pg, pbox = self._prev
@@ -187,8 +214,47 @@ class FeatureTracker:
             return None
         off_p = np.float32(pbox[:2])
         off_c = np.float32(box[:2])
+        shift = np.float32([px - self._cx, py - self._cy])
+        fit = self._fit(pg, gray, mask, p0, p0 + shift, off_p, off_c)
+        coarse_used = False
+        if fit is None:
+            # A sudden move the prediction missed: a coarse translation by phase
+            # correlation of the two windows, then LK again from there.
+            coarse = self._phase_shift(pg, gray)
+            if coarse is not None:
+                fit = self._fit(pg, gray, mask, p0, p0 + coarse + off_c - off_p, off_p, off_c)
+                coarse_used = True
+        if fit is None:
+            return None
+        M, src, dst, inl, s, rot = fit
+        cx, cy = M @ np.array([self._cx, self._cy, 1.0])
+        self.scale *= s
+        self.angle += rot
+        self._step = np.vstack([M, [0, 0, 1.0]])
+        self.good = (not coarse_used and inl.sum() >= 0.6 * len(src)
+                     and self._sharp_now >= self.key_sharpness * self.sharp0 * min(1.0, self.scale))
+        if self.good and not self._key_fresh:
+            # Back to good frames after blurred or rejected ones: measure from the last
+            # good keyframe directly, so the errors of the bad stretch do not stay.
+            refined = self._refine_from_key(gray, mask, box)
+            if refined is not None:
+                cx, cy = refined
+            inl = np.ones(0, bool) if refined is not None else inl
+        if len(inl) == len(src):
+            self.vectors = np.hstack([src[inl], dst[inl]]).astype(np.float32)
+        # Hold on to the inliers that stay within the region; new corners top them up.
+        kept = dst[inl] if len(inl) == len(dst) else np.zeros((0, 2), np.float32)
+        r = self.region_factor * self.radius * 1.1
+        kept = kept[np.hypot(kept[:, 0] - cx, kept[:, 1] - cy) <= r]
+        keep = kept[: self.max_points] if len(kept) else None
+        self.reason = ""
+        return float(cx), float(cy), keep
+
+    def _fit(self, pg, gray, mask, p0, guess, off_p, off_c):
+        """LK from a past window to this one, seeded by ``guess`` (global px of ``p0`` in
+        this frame), a forward-backward check and a RANSAC similarity; None if weak."""
         a = (p0 - off_p).reshape(-1, 1, 2).astype(np.float32)
-        guess = (p0 + np.float32([px - self._cx, py - self._cy]) - off_c).reshape(-1, 1, 2).astype(np.float32)
+        guess = (guess - off_c).reshape(-1, 1, 2).astype(np.float32)
         b, st, _ = cv2.calcOpticalFlowPyrLK(pg, gray, a, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self.lk)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, pg, b, a.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self.lk)
         fb = np.linalg.norm((back - a).reshape(-1, 2), axis=1)
@@ -215,17 +281,35 @@ class FeatureTracker:
         if n_in < self.min_points or n_in < self.min_inlier_ratio * len(src) or not 0.8 < s < 1.25 or abs(rot) > 0.4:
             self.reason = "inconsistent similarity"
             return None
-        cx, cy = M @ np.array([self._cx, self._cy, 1.0])
-        self.scale *= s
-        self.angle += rot
+        return M, src, dst, inl, s, rot
+
+    def _refine_from_key(self, gray, mask, box):
+        kg, kbox, kpts, kcx, kcy, kscale, kangle = self._key
+        if kg.shape != gray.shape or len(kpts) < self.min_points:
+            return None
+        acc = self._step @ self._acc  # keyframe → this frame, as chained so far
+        guess = (kpts @ acc[:2, :2].T + acc[:2, 2]).astype(np.float32)
+        fit = self._fit(kg, gray, mask, kpts, guess, np.float32(kbox[:2]), np.float32(box[:2]))
+        if fit is None:
+            return None
+        M, src, dst, inl, s, rot = fit
+        self.scale = kscale * s
+        self.angle = kangle + rot
         self.vectors = np.hstack([src[inl], dst[inl]]).astype(np.float32)
-        # Hold on to the inliers that stay within the region; new corners top them up.
-        kept = dst[inl]
-        r = self.region_factor * self.radius * 1.1
-        kept = kept[np.hypot(kept[:, 0] - cx, kept[:, 1] - cy) <= r]
-        keep = kept[: self.max_points] if len(kept) else None
-        self.reason = ""
-        return float(cx), float(cy), keep
+        self.reason = "refined from keyframe"
+        cx, cy = M @ np.array([kcx, kcy, 1.0])
+        return float(cx), float(cy)
+
+    @staticmethod
+    def _phase_shift(pg: np.ndarray, gray: np.ndarray) -> np.ndarray | None:
+        """Translation (window px) from the last window to this one, at half resolution."""
+        a = cv2.pyrDown(pg).astype(np.float32)
+        b = cv2.pyrDown(gray).astype(np.float32)
+        win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+        (dx, dy), response = cv2.phaseCorrelate(a, b, win)
+        if response < 0.05:
+            return None
+        return np.float32([2 * dx, 2 * dy])
 
     def _reacquire(self, image: np.ndarray):
         """Search for the lock-time appearance; (x, y, None) on a strong match."""
