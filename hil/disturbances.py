@@ -27,6 +27,18 @@ class Disturbances:
     dye: float = 0.0  # peak strength of a blue dye spreading over the view (0..1)
     noise_std: float = 1.5  # sensor noise, grey levels
     flicker: float = 0.0  # peak-to-peak relative illumination change between frames
+    washout: tuple[float, float] = (0.0, 0.0)  # fraction of the clip (start, end) the view is washed out
+
+
+def washout(img: np.ndarray, t_s: float, duration_s: float, span: tuple[float, float]) -> np.ndarray:
+    """Lens contact or a water flush: the view turns into a bright, featureless red glow
+    for the span, fading in and out over two frames."""
+    a0, a1 = span[0] * duration_s, span[1] * duration_s
+    if a1 <= a0 or not (a0 - 0.08 <= t_s <= a1 + 0.08):
+        return img
+    level = min(1.0, max(0.0, min(t_s - (a0 - 0.08), (a1 + 0.08) - t_s) / 0.08))
+    glow = cv2.GaussianBlur(img, (0, 0), 25) * 0.3 + np.array([120, 130, 235], np.float32) * 0.7
+    return img * (1 - level) + glow * level
 
 
 def instrument_polygon(t_s: float, duration_s: float, width: int, height: int,

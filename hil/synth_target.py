@@ -37,6 +37,7 @@ from endolock.hil.disturbances import (
     interlace,
     smoke,
     specular,
+    washout,
 )
 from endolock.hil.scene import TARGETS, TEXTURES, BoardScene, octagon_mask, project, vignette
 
@@ -136,8 +137,8 @@ def m_rotation(t, d):  # roll up to 75 degrees and back, with a slow drift
     return CamMotion(dx_mm=1.0 * math.sin(2 * math.pi * u), roll_rad=math.radians(75) * math.sin(math.pi * u))
 
 
-def m_edge(t, d):  # sweeps the target (placed near the rim) further out and back
-    return CamMotion(dx_mm=-1.2 * math.sin(2 * math.pi * t / d), dy_mm=0.6 * math.sin(4 * math.pi * t / d))
+def m_edge(t, d):  # sweeps the target (placed near the rim) out until part of it is cut off, and back
+    return CamMotion(dx_mm=3.0 * math.sin(2 * math.pi * t / d), dy_mm=0.8 * math.sin(4 * math.pi * t / d))
 
 
 def m_clinical(t, d):
@@ -182,6 +183,7 @@ PROFILES: dict[str, Profile] = {
     "interlace": Profile(m_horizontal_incr, Disturbances(interlace=True), doc="interlaced fields, increasing speed"),
     "noise": Profile(m_slow_circle, Disturbances(noise_std=10.0), doc="heavy sensor noise"),
     "flicker": Profile(m_slow_circle, Disturbances(flicker=0.4), doc="illumination ripple and dips"),
+    "washout": Profile(m_circle, Disturbances(washout=(0.4, 0.6)), doc="the view washes out for 0.8 s while the scope moves: lost, then re-acquired"),
     # combined, at the clinical clips' size
     "clinical_mix": Profile(m_clinical, Disturbances(instrument=True, smoke=0.5, specular=4, dye=0.5, noise_std=4.0,
                                                      flicker=0.2), size="768x576",
@@ -315,6 +317,7 @@ class _Setup:
             occluded = _occlusion(poly, gt, self.width, self.height)
         if d.smoke > 0:
             img = smoke(img, t, self.duration, d.smoke, self.seed)
+        img = washout(img, t, self.duration, d.washout)
         if d.specular > 0:
             img = specular(img, t, d.specular, self.seed)
         img = img * self.light * flicker_gain(k, d.flicker, self.seed)

@@ -52,7 +52,7 @@ def test_rotation_profile_turns_the_view():
     assert frames[50][1].scale == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("name", ["blur", "instrument", "smoke", "specular", "dye", "interlace", "noise", "flicker"])
+@pytest.mark.parametrize("name", ["blur", "instrument", "smoke", "specular", "dye", "interlace", "noise", "flicker", "washout"])
 def test_each_disturbance_changes_the_frames(name):
     clean = st.Profile(st.PROFILES[name].motion)
     a = next(st.generate(clean, seed=4, frames=20))[0] if name != "instrument" else None

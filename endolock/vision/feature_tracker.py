@@ -156,8 +156,6 @@ class FeatureTracker:
     def update(self, frame: Frame) -> TargetObservation:
         t = frame.t_capture_ns
         px, py = self.kalman.advance(t)
-        if self.status is TrackStatus.LOST:
-            px, py = self._cx, self._cy
         pg = self._prev[0]
         gray, mask, box = self._window(frame.image, px, py, size=(pg.shape[1], pg.shape[0]))
         meas = self._measure(gray, mask, box, px, py)
@@ -190,10 +188,8 @@ class FeatureTracker:
                 self.kalman.damp(0.0)
             else:
                 self.status = TrackStatus.REJECTED
-                self.kalman.damp(0.85)
-            x, y = self.kalman.position
-            if self.status is TrackStatus.LOST:
-                x, y = self._cx, self._cy
+                self.kalman.damp(0.9)
+            x, y = self.kalman.position  # predicted; frozen once lost
         vx, vy = self.kalman.velocity
         return TargetObservation(x, y, self.radius, scale=self.scale, angle_rad=self.angle,
                                  n_vectors=len(self.vectors), status=self.status, t_capture_ns=t,
