@@ -30,13 +30,20 @@ class Disturbances:
     washout: tuple[float, float] = (0.0, 0.0)  # fraction of the clip (start, end) the view is washed out
 
 
+def washout_level(t_s: float, duration_s: float, span: tuple[float, float]) -> float:
+    """0 = clear view, 1 = fully washed out."""
+    a0, a1 = span[0] * duration_s, span[1] * duration_s
+    if a1 <= a0:
+        return 0.0
+    return min(1.0, max(0.0, min(t_s - (a0 - 0.08), (a1 + 0.08) - t_s) / 0.08))
+
+
 def washout(img: np.ndarray, t_s: float, duration_s: float, span: tuple[float, float]) -> np.ndarray:
     """Lens contact or a water flush: the view turns into a bright, featureless red glow
     for the span, fading in and out over two frames."""
-    a0, a1 = span[0] * duration_s, span[1] * duration_s
-    if a1 <= a0 or not (a0 - 0.08 <= t_s <= a1 + 0.08):
+    level = washout_level(t_s, duration_s, span)
+    if level <= 0:
         return img
-    level = min(1.0, max(0.0, min(t_s - (a0 - 0.08), (a1 + 0.08) - t_s) / 0.08))
     glow = cv2.GaussianBlur(img, (0, 0), 25) * 0.3 + np.array([120, 130, 235], np.float32) * 0.7
     return img * (1 - level) + glow * level
 

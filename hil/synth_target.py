@@ -38,6 +38,7 @@ from endolock.hil.disturbances import (
     smoke,
     specular,
     washout,
+    washout_level,
 )
 from endolock.hil.scene import TARGETS, TEXTURES, BoardScene, octagon_mask, project, vignette
 
@@ -204,7 +205,7 @@ class FrameTruth:
     radius_px: float
     angle_rad: float
     scale: float
-    occluded: float  # fraction of the target disc hidden by the instrument
+    occluded: float  # fraction of the target hidden (by the instrument; 1 = view washed out)
 
 
 @dataclass
@@ -327,6 +328,7 @@ class _Setup:
         # The surround of the octagonal image: black with a little sensor noise.
         img[self.outside] = 2.0 + 1.5 * np.abs(noise[self.outside])
         out = np.clip(img, 0, 255).astype(np.uint8)
+        occluded = max(occluded, washout_level(t, self.duration, d.washout))
         gt = FrameTruth(gt.frame, gt.t_s, gt.x_px, gt.y_px, gt.radius_px, gt.angle_rad, gt.scale, occluded)
         return out, gt, pose
 

@@ -55,10 +55,10 @@ def test_rotation_profile_turns_the_view():
 @pytest.mark.parametrize("name", ["blur", "instrument", "smoke", "specular", "dye", "interlace", "noise", "flicker", "washout"])
 def test_each_disturbance_changes_the_frames(name):
     clean = st.Profile(st.PROFILES[name].motion)
-    a = next(st.generate(clean, seed=4, frames=20))[0] if name != "instrument" else None
-    frames_d = list(st.generate(name, seed=4, frames=20))
-    frames_c = list(st.generate(clean, seed=4, frames=20))
-    k = 10
+    a = next(st.generate(clean, seed=4, frames=12))[0] if name != "instrument" else None
+    frames_d = list(st.generate(name, seed=4, frames=12))
+    frames_c = list(st.generate(clean, seed=4, frames=12))
+    k = 6
     diff = np.abs(frames_d[k][0].astype(int) - frames_c[k][0].astype(int))
     assert diff.max() > 10 and diff.mean() > 0.2, name
     assert a is None or a.shape == (480, 640, 3)

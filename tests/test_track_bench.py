@@ -57,3 +57,16 @@ def test_icc_drops_with_disagreement():
 def test_section_is_discovered_with_its_methods():
     mod = sections()["tracking"]
     assert mod.SECTION == "tracking" and set(METHODS) == {"default", "seed002", "mil"}
+
+
+def test_visible_rmse_leaves_out_frames_where_the_target_cannot_be_seen():
+    seq = _Seq(11)
+    seq.truth = [FrameTruth(g.frame, g.t_s, g.x_px, g.y_px, g.radius_px, 0.0, 1.0, 1.0 if g.frame in (5, 6) else 0.0)
+                 for g in seq.truth]
+    xs = [g.x_px for g in seq.truth]
+    xs[5] += 40.0
+    xs[6] += 40.0
+    xs[8] += 3.0
+    s = score(_run(seq, xs, ["tracking"] * 4 + ["rejected"] * 2 + ["tracking"] * 4), seq)
+    assert s["rmse_visible_px"] == pytest.approx(np.sqrt(9 / 8))
+    assert s["rmse_px"] == pytest.approx(np.sqrt((2 * 1600 + 9) / 10))

@@ -2,7 +2,8 @@
 one run, on one thread, on the same frames.
 
 Per profile: RMSE (px, over every frame after the lock, whatever the status: a rejected or
-lost frame reports a position too and the loop may act on it), ICC(2,1) with the ground
+lost frame reports a position too and the loop may act on it; ``rmse_visible_px`` over the
+frames where at least half of the target can be seen), ICC(2,1) with the ground
 truth (absolute agreement, x and y stacked, in %, as source C reports it), lost fraction,
 false-lock frames (status ``tracking`` while more than one target radius from the truth),
 re-acquisition time (mean seconds from the first lost frame of a loss to the next correct
@@ -79,6 +80,7 @@ def score(run: Run, seq) -> dict:
     gy = np.array([g.y_px for g in seq.truth])
     gr = np.array([g.radius_px for g in seq.truth])
     err = np.hypot(run.x - gx, run.y - gy)[1:]
+    visible = np.array([g.occluded < 0.5 for g in seq.truth])[1:]
     st = np.array(run.status[1:])
     tracking = st == TrackStatus.TRACKING.value
     lost = st == TrackStatus.LOST.value
@@ -98,6 +100,7 @@ def score(run: Run, seq) -> dict:
         k += 1
     return {
         "rmse_px": float(np.sqrt(np.mean(err**2))),
+        "rmse_visible_px": float(np.sqrt(np.mean(err[visible] ** 2))) if visible.any() else float("nan"),
         "icc_pct": 100.0 * icc_2_1(np.concatenate([run.x, run.y]), np.concatenate([gx, gy])),
         "lost_fraction": float(lost.mean()),
         "rejected_fraction": float((st == TrackStatus.REJECTED.value).mean()),
@@ -106,6 +109,7 @@ def score(run: Run, seq) -> dict:
         "losses_not_recovered": failed,
         **percentiles_ms(run.ns),
         "_sq": err**2,
+        "_sq_vis": err[visible] ** 2,
         "_lost": int(lost.sum()),
         "_n": len(st),
     }
@@ -122,7 +126,7 @@ def run(args) -> dict:
 
     quick = bool(getattr(args, "quick", False))
     seed = int(getattr(args, "seed", 0) or 0)
-    frames = 40 if quick else 100
+    frames = 32 if quick else 100
     per: dict[str, dict[str, dict]] = {m: {} for m in METHODS}
     ns_all: dict[str, list[int]] = {m: [] for m in METHODS}
     ns_640: dict[str, list[int]] = {m: [] for m in METHODS}
@@ -153,6 +157,7 @@ def run(args) -> dict:
             "cpu_ms_p50": cpu["ms_p50"],
             "cpu_ms_p99": cpu["ms_p99"],
             "rmse_px": float(np.sqrt(sq.mean())),
+            "rmse_visible_px": float(np.sqrt(np.concatenate([p["_sq_vis"] for p in profs.values()]).mean())),
             "rmse_clean_px": float(np.sqrt(sq_clean.mean())) if sq_clean.size else float("nan"),
             "rmse_clean_worst_px": max((profs[n]["rmse_px"] for n in clean), default=float("nan")),
             "lost_fraction": sum(p["_lost"] for p in profs.values()) / sum(p["_n"] for p in profs.values()),
@@ -166,4 +171,6 @@ def run(args) -> dict:
     d["speedup_vs_seed002"] = s["ms_p50"] / d["ms_p50"] if d["ms_p50"] > 0 else float("nan")
     d["cpu_speedup_vs_seed002"] = s["cpu_ms_p50"] / d["cpu_ms_p50"] if d["cpu_ms_p50"] > 0 else float("nan")
     d["rmse_ratio_vs_seed002"] = d["rmse_px"] / s["rmse_px"] if s["rmse_px"] > 0 else float("nan")
+    d["rmse_visible_ratio_vs_seed002"] = (d["rmse_visible_px"] / s["rmse_visible_px"]
+                                          if s["rmse_visible_px"] > 0 else float("nan"))
     return out
