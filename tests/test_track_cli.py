@@ -82,6 +82,7 @@ def test_bad_input_exits_2_with_one_line(seq, tmp_path, capsys):
     assert "radius" in _error(capsys, ["track", frames, "--target", "100,100,0"])
     assert "radius" in _error(capsys, ["track", frames, "--target=100,100,-3"])
     assert "X,Y,R" in _error(capsys, ["track", frames, "--target", "100,100"])
+    assert "inside the frame" in _error(capsys, ["track", frames, "--target", "5,5,30", "--tracker", "template"])
     wrong_size = tmp_path / "cal.yaml"
     save_calibration(wrong_size, pinhole(768, 576, 600.0))
     assert "768x576" in _error(capsys, ["track", frames, "--target", target, "--calib", str(wrong_size)])

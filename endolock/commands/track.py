@@ -74,7 +74,10 @@ def run(args) -> int:
         try:
             rows = csv.writer(out_file, lineterminator="\n")
             rows.writerow(HEADER)
-            tracker.init(first, x, y, r)
+            try:
+                tracker.init(first, x, y, r)
+            except ValueError as exc:  # e.g. the template tracker's circle must fit the frame
+                raise UserError(f"--target {args.target}: {exc}") from None
             counts = {s: 0 for s in TrackStatus}
             rows.writerow([first.seq, f"{first.t_capture_ns / 1e9:.6f}", f"{x:.3f}", f"{y:.3f}", f"{r:.3f}",
                            TrackStatus.TRACKING.value])
