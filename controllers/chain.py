@@ -71,7 +71,7 @@ class IBVSChain(_ChainBase):
             lambda_slope=cfg.lambda_slope, dead_zone_px=cfg.dead_zone_px,
             max_image_motion_px_per_frame=cfg.max_image_motion_px_per_frame,
             max_rate_rad_s=cfg.max_rate_rad_s, depth_mm=cfg.target_depth_mm,
-            latency=cfg.latency_compensation)
+            latency=cfg.latency_compensation, own_motion_tau_s=cfg.own_motion_tau_s)
         half = tuple(w / 2 for w in cfg.backlash_rad)
         self.compensator = make_compensator(cfg.backlash_compensation, half, cfg.backlash_transition_rad / 2)
         self.model = TipModel(cfg.motor_tau_s)
@@ -88,6 +88,7 @@ class IBVSChain(_ChainBase):
         if state.t_ns:
             self._t_ns = state.t_ns
         self.model.reset(self.bend, self._t_ns)
+        self.servo.reset_own_motion()
 
     def control(self, obs: TargetObservation | None, dt_s: float, now_ns: int | None = None) -> TipDemand:
         now = self._now(dt_s, now_ns)

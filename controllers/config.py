@@ -39,6 +39,7 @@ class ControllerConfig:
     dead_zone_px: float = param(0.5, "no motion while the (predicted) error is smaller than this: no hunting on noise", ge=0)
     max_image_motion_px_per_frame: float = param(30.0, "tip-speed ceiling: the image may move at most this much per frame (motion blur)", gt=0)
     max_rate_rad_s: float = param(2.0, "largest tip bending rate the controller may ask for", gt=0)
+    own_motion_tau_s: float = param(0.1, "smith: low-pass time constant of the target's own motion (tracker velocity minus camera-induced), s; 0 = unfiltered", ge=0, le=10)
     latency_compensation: str = param("smith", "smith: predict the error now from the controller's own model of the tip; tracker: extrapolate with the tracker's image velocity; none", choices=("smith", "tracker", "none"))
     model_latency_frames: float = param(4.0, "camera latency (frames) the loop model assumes for a real camera (tune, run's check); the virtual camera's is hil.camera.latency_frames", ge=0, le=50)
     motor_tau_s: float = param(0.03, "the model's first-order lag of the motors (Smith predictor, tuning)", gt=0)

@@ -93,7 +93,7 @@ class VisualServo:
                  lambda_0: float = 5.0, lambda_inf: float = 5.0, lambda_slope: float = 30.0,
                  dead_zone_px: float = 0.5, max_image_motion_px_per_frame: float = 30.0,
                  max_rate_rad_s: float = 2.0, depth_mm: float = 40.0, latency: str = "smith",
-                 damping: float = 1e-9) -> None:
+                 damping: float = 1e-9, own_motion_tau_s: float = 0.0) -> None:
         self.kin = kin
         self.f = float(focal_px)  #: focal length, px
         self.centre = (float(centre_px[0]), float(centre_px[1]))  #: principal point, px
@@ -108,6 +108,13 @@ class VisualServo:
             raise ValueError("latency: expected smith, tracker or none")
         self.latency = latency  #: latency compensation
         self.damping = damping  #: damping of the 2×2 inverse (relative)
+        #: low-pass time constant of the target's estimated own motion (s; 0 = none). The
+        #: tracker's velocity is smoothed over frames while the model's camera-induced part is
+        #: instantaneous, so their difference carries lag and noise at the loop's own
+        #: frequencies; a target moves slowly, so a low-pass keeps it and drops the hunting.
+        self.own_motion_tau_s = own_motion_tau_s
+        self._own = (0.0, 0.0)
+        self._own_t_ns: int | None = None
         self.last_error_px = (0.0, 0.0)  #: the predicted error the law acted on
         self.last_limited = False  #: the speed ceiling scaled the last command
 
@@ -115,6 +122,21 @@ class VisualServo:
         """J_s: normalised image velocity of the point ``s`` per bend-vector rate (2×2,
         row-major), through the interaction matrix and the section's analytic Jacobian."""
         return image_jacobian_2x2(s[0], s[1], v[0], v[1], self.kin.bending_length_mm, self.depth_mm)
+
+    def _smooth_own_motion(self, fx: float, fy: float, now_ns: int) -> tuple[float, float]:
+        if self.own_motion_tau_s <= 0:
+            return fx, fy
+        if self._own_t_ns is None or now_ns <= self._own_t_ns:
+            a = 1.0 if self._own_t_ns is None else 0.0
+        else:
+            dt = (now_ns - self._own_t_ns) / 1e9
+            a = dt / (self.own_motion_tau_s + dt)
+        self._own_t_ns = now_ns
+        self._own = (self._own[0] + a * (fx - self._own[0]), self._own[1] + a * (fy - self._own[1]))
+        return self._own
+
+    def reset_own_motion(self) -> None:
+        self._own, self._own_t_ns = (0.0, 0.0), None
 
     def gain(self, error_norm: float) -> float:
         return adaptive_gain(error_norm, self.lambda_0, self.lambda_inf, self.lambda_slope)
@@ -138,7 +160,7 @@ class VisualServo:
                 h_ns = round(frame_dt_s * 1e9)
                 v_before = model.at(t_c - h_ns)
                 d0, d1 = (v_then[0] - v_before[0]) / frame_dt_s, (v_then[1] - v_before[1]) / frame_dt_s
-                fx, fy = ax - (j00 * d0 + j01 * d1), ay - (j10 * d0 + j11 * d1)
+                fx, fy = self._smooth_own_motion(ax - (j00 * d0 + j01 * d1), ay - (j10 * d0 + j11 * d1), now_ns)
                 px, py = px + fx * latency_s, py + fy * latency_s
         elif self.latency == "tracker":
             px, py = sx + ax * latency_s, sy + ay * latency_s

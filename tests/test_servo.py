@@ -192,3 +192,19 @@ def test_clipped_setpoints_bring_the_model_along():
     assert ch.model.goal[1] == pytest.approx(ch.bend[1])
     ch.applied(MotorSetpoints(tuple(clipped)))  # unchanged: nothing happens
     assert ch.bend[1] == pytest.approx(0.015)
+
+
+def test_own_motion_low_pass_smooths_noise_and_follows_a_steady_motion():
+    from endolock.controllers.config import GeometryConfig
+    from endolock.controllers.servo import VisualServo
+
+    servo = VisualServo(GeometryConfig().kinematics(), 500.0, (320.0, 240.0), own_motion_tau_s=0.1)
+    rng = __import__("numpy").random.default_rng(0)
+    out = [servo._smooth_own_motion(0.1 + 0.2 * rng.standard_normal(), 0.0, k * 40_000_000)[0]
+           for k in range(200)]
+    tail = out[100:]
+    assert abs(sum(tail) / len(tail) - 0.1) < 0.03  # a steady motion comes through
+    spread = (sum((v - 0.1) ** 2 for v in tail) / len(tail)) ** 0.5
+    assert spread < 0.2 * 0.5  # the frame-to-frame noise does not
+    servo.reset_own_motion()
+    assert servo._smooth_own_motion(0.5, 0.0, 0)[0] == 0.5  # after a reset it starts afresh
