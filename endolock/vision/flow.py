@@ -105,17 +105,24 @@ class SparseFlow:
         return p0[ok], p1[ok]
 
     def track(self, prev: Prepared, cur: Prepared, guess: np.ndarray | None = None,
-              fb_max_px: float | None = None, levels: int | None = None):
-        """Every corner of ``prev``: (p0, p1, ok) at full resolution."""
+              fb_max_px: float | None = None, levels: int | None = None,
+              index: np.ndarray | None = None, window_px: int | None = None,
+              iterations: int | None = None, fb_levels: int | None = None):
+        """Every corner of ``prev`` (or those in ``index``): (p0, p1, ok) at full resolution.
+        ``window_px`` / ``iterations`` override the configuration's; ``fb_levels`` the
+        pyramid levels of the backward pass (default: as the forward one). The backward
+        pass starts at the corner itself, so a consistent track needs no coarse level to
+        come back: ``fb_levels=0`` is the same check at a fraction of the cost."""
         c = self.cfg
         s = float(c.downscale)
-        p0 = prev.corners
+        p0 = prev.corners if index is None else prev.corners[index]
         if len(p0) == 0:
             empty = np.zeros((0, 2), np.float32)
             return empty, empty, np.zeros(0, bool)
-        win = (c.window_px, c.window_px)
+        win = (c.window_px, c.window_px) if window_px is None else (window_px, window_px)
         lv = c.levels if levels is None else levels
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c.iterations, 0.01)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
+                c.iterations if iterations is None else iterations, 0.01)
         if guess is None:
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev.gray, cur.gray, p0, None, winSize=win,
                                                   maxLevel=lv, criteria=crit)
@@ -125,8 +132,8 @@ class SparseFlow:
                                                   maxLevel=lv, criteria=crit,
                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(cur.gray, prev.gray, p1, p0.copy(), winSize=win,
-                                                maxLevel=lv, criteria=crit,
-                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+                                                maxLevel=lv if fb_levels is None else fb_levels,
+                                                criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < (c.fb_max_px if fb_max_px is None else fb_max_px))
         h, w = cur.gray.shape
