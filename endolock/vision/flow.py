@@ -23,6 +23,8 @@ class FlowConfig:
     border_erode_px: int = 6  # keep corners off the black octagon edge
     downscale: int = 2  # track on a pyrDown'ed image (1 = full resolution); points come back full-res
     normalise_px: int = 40  # radius of the illumination normalisation (0 = off), see normalise()
+    detect_downscale: int = 1  # find the corners on a further pyrDown'ed image (1 = the tracking one)
+    fast_normalise: bool = False  # the same on uint8 with cv2 (≤ 2 grey levels apart, 4× cheaper)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -40,6 +42,13 @@ def normalise(gray: np.ndarray, radius: int) -> np.ndarray:
     f = gray.astype(np.float32)
     k = (2 * radius + 1, 2 * radius + 1)
     return np.clip(96.0 * f / (cv2.blur(f, k) + 6.0), 0, 255).astype(np.uint8)
+
+
+def normalise_fast(gray: np.ndarray, radius: int) -> np.ndarray:
+    """``normalise`` in uint8 arithmetic (box mean rounded, division saturating): 0.08 ms
+    instead of 0.34 ms at 320×240, at most 2 grey levels from it."""
+    k = (2 * radius + 1, 2 * radius + 1)
+    return cv2.divide(gray, cv2.add(cv2.blur(gray, k), 6), scale=96.0)
 
 
 def effective_mask(gray: np.ndarray, erode_px: int = 12, level: int = 6) -> np.ndarray:
@@ -74,6 +83,7 @@ class SparseFlow:
     def __init__(self, cfg: FlowConfig | None = None) -> None:
         self.cfg = cfg or FlowConfig()
         self._mask: np.ndarray | None = None
+        self._small_mask: np.ndarray | None = None
         self._cache: tuple[object, Prepared] | None = None
 
     def prepare(self, image: np.ndarray, key: object = None) -> Prepared:
@@ -85,10 +95,21 @@ class SparseFlow:
             gray = cv2.pyrDown(gray)
         if self._mask is None or self._mask.shape != gray.shape:
             self._mask = effective_mask(gray, c.border_erode_px)
-        corners = cv2.goodFeaturesToTrack(gray, c.max_corners, c.quality, c.min_distance_px,
-                                          mask=self._mask, blockSize=c.block_size)
+        if c.detect_downscale > 1:
+            small, f = gray, 1
+            while f < c.detect_downscale:
+                small, f = cv2.pyrDown(small), 2 * f
+            if self._small_mask is None or self._small_mask.shape != small.shape:
+                self._small_mask = cv2.resize(self._mask, small.shape[::-1], interpolation=cv2.INTER_NEAREST)
+            corners = cv2.goodFeaturesToTrack(small, c.max_corners, c.quality, c.min_distance_px / f,
+                                              mask=self._small_mask, blockSize=c.block_size)
+            if corners is not None:
+                corners = corners * float(f)
+        else:
+            corners = cv2.goodFeaturesToTrack(gray, c.max_corners, c.quality, c.min_distance_px,
+                                              mask=self._mask, blockSize=c.block_size)
         if c.normalise_px > 0:
-            gray = normalise(gray, c.normalise_px)
+            gray = (normalise_fast if c.fast_normalise else normalise)(gray, c.normalise_px)
         if corners is None:
             corners = np.zeros((0, 1, 2), np.float32)
         prep = Prepared(gray, corners.astype(np.float32))

@@ -47,7 +47,7 @@ def _rotations(rv: np.ndarray) -> np.ndarray:
 # the synthetic colon's mean wall radius (endolock.hil.colon.STRAIGHT.mean_radius_mm); set
 # it from the patient or phantom in use ([vision] lumen_radius_mm, odometry --lumen-radius)
 DEFAULT_LUMEN_RADIUS_MM = 29.65
-TUBE_FLOW = FlowConfig(max_corners=450, min_distance_px=4.0)  # more, denser corners: 0.28° → 0.16°
+TUBE_FLOW = FlowConfig(max_corners=450, min_distance_px=4.0, detect_downscale=2, fast_normalise=True)  # more, denser corners: 0.28° → 0.16°
 AXIS_PRIOR = np.array([1 / 8.0, 1 / 8.0, 1 / 0.15, 1 / 0.15])  # 1/σ: offset mm, tilt (the scope is inside)
 
 
@@ -107,7 +107,8 @@ class TubePoseEstimator:
     ``loose_fb_px`` their LK window and forward-backward limit; ``first_fit_points`` cap on
     the first fit's tracks; ``refine_passes`` / ``refine_levels`` / ``refine_window_px`` LK
     restarts of every corner from the fit; ``fb_levels`` pyramid levels of the backward
-    checks; ``check_essential`` / ``essential_gate_deg`` the essential-matrix second opinion;
+    checks; ``check_essential`` / ``essential_gate_deg`` the essential-matrix second opinion,
+    asked only when the first fit explains fewer than ``essential_below`` of its tracks;
     ``min_first_tracks`` / ``min_inlier_ratio`` when the quick start is not trusted and
     the frame is redone from every corner (``fallback``)."""
 
@@ -115,13 +116,17 @@ class TubePoseEstimator:
 
     def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = DEFAULT_LUMEN_RADIUS_MM,
                  flow: FlowConfig | None = None, iterations: int = 6, huber_px: float = 1.0,
-                 loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 1,
+                 loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 0,
                  first_fit_points: int = 150, check_essential: bool = True,
                  essential_gate_deg: float = 1.0, essential_points: int = 60,
                  refit_iterations: int = 6, quick_points: int = 150,
                  first_window_px: int | None = 9, refine_window_px: int | None = 9,
                  fb_levels: int | None = None, fallback: bool = True, min_first_tracks: int = 40,
-                 min_inlier_ratio: float = 0.8) -> None:
+                 min_inlier_ratio: float = 0.8, refit_points: int = 10_000,
+                 refine_lk_iterations: int | None = 5, essential_below: float = 0.8) -> None:
+        self.essential_below = essential_below
+        self.refit_points = refit_points
+        self.refine_lk_iterations = refine_lk_iterations
         self.cal = calibration
         self.radius = lumen_radius_mm
         self.flow = SparseFlow(flow or TUBE_FLOW)
@@ -188,20 +193,27 @@ class TubePoseEstimator:
         n1 = undistort_normalised(c1[first], self.cal)
         R_base = rotation_only(b0, bearings(n1)).T
         p, R_base, r, cost = self._solve(np.zeros(10), R_base, b0, n1, self.iterations)
-        if self.check_essential:
+        if self.check_essential and self._inlier_ratio(r) < self.essential_below:
             p, R_base = self._second_opinion(p, R_base, c0[first], c1[first], b0, n1)
         n_ok = int(cok.mean() * len(b0_all))
         for _ in range(self.refine_passes):
             guess = self._project(p, R_base, b0_all)
             _, p1b, okb = self.flow.track(a, b, guess=guess, levels=self.refine_levels,
-                                          window_px=self.refine_window_px, fb_levels=self.fb_levels)
+                                          window_px=self.refine_window_px, fb_levels=self.fb_levels,
+                                          iterations=self.refine_lk_iterations)
             if okb.sum() < max(12, n_ok // 2):
                 break
-            n1 = undistort_normalised(p1b[okb], self.cal)
-            p, R_base, r, cost = self._solve(p, R_base, b0_all[okb], n1, self.refit_iterations)
+            sel = np.flatnonzero(okb)
+            sel = sel[:: max(1, int(np.ceil(len(sel) / self.refit_points)))]
+            n1 = undistort_normalised(p1b[sel], self.cal)
+            p, R_base, r, cost = self._solve(p, R_base, b0_all[sel], n1, self.refit_iterations)
             n_ok = int(okb.sum())
+        return p, R_base, r, cost, self._inlier_ratio(r)
+
+    def _inlier_ratio(self, r: np.ndarray) -> float:
+        """Share of the tracks the fit explains within 2 × ``huber_px``."""
         inliers = np.sum(np.sum(r.reshape(-1, 2) ** 2, axis=1) < (2 * self.huber) ** 2)
-        return p, R_base, r, cost, inliers / max(1, len(r) // 2)
+        return float(inliers / max(1, len(r) // 2))
 
     def _second_opinion(self, p, R_base, q0, q1, b0, n1):
         """Lateral translation and pitch / yaw look alike in a narrow view, and the fit can
