@@ -24,7 +24,7 @@ class FlowConfig:
     downscale: int = 2  # track on a pyrDown'ed image (1 = full resolution); points come back full-res
     normalise_px: int = 40  # radius of the illumination normalisation (0 = off), see normalise()
     detect_downscale: int = 1  # find the corners on a further pyrDown'ed image (1 = the tracking one)
-    fast_normalise: bool = False  # the same on uint8 with cv2 (≤ 2 grey levels apart, 4× cheaper)
+    fast_normalise: bool = False  # the same in uint8 with cv2 (mean rounded: ≤ 1 level + 4 %, 4× cheaper)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -46,7 +46,7 @@ def normalise(gray: np.ndarray, radius: int) -> np.ndarray:
 
 def normalise_fast(gray: np.ndarray, radius: int) -> np.ndarray:
     """``normalise`` in uint8 arithmetic (box mean rounded, division saturating): 0.08 ms
-    instead of 0.34 ms at 320×240, at most 2 grey levels from it."""
+    instead of 0.34 ms at 320×240; within 1 grey level + 4 % of it (rounding the mean)."""
     k = (2 * radius + 1, 2 * radius + 1)
     return cv2.divide(gray, cv2.add(cv2.blur(gray, k), 6), scale=96.0)
 

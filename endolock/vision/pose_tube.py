@@ -115,7 +115,7 @@ class TubePoseEstimator:
     name = "default"
 
     def __init__(self, calibration: CameraCalibration, lumen_radius_mm: float = DEFAULT_LUMEN_RADIUS_MM,
-                 flow: FlowConfig | None = None, iterations: int = 6, huber_px: float = 1.0,
+                 flow: FlowConfig | None = None, iterations: int = 4, huber_px: float = 1.0,
                  loose_fb_px: float = 0.5, refine_passes: int = 1, refine_levels: int = 0,
                  first_fit_points: int = 150, check_essential: bool = True,
                  essential_gate_deg: float = 1.0, essential_points: int = 60,
