@@ -5,10 +5,14 @@ earlier camera meets it at a known depth, so a correspondence fixes the *metric*
 not only its direction. We solve for the 6-DoF motion and the cylinder's axis in the
 earlier camera (offset and tilt, 4 numbers; roll about the axis and position along it do
 not matter) together, by Levenberg-Marquardt on the reprojection error of the LK
-correspondences with Huber weights (folds and highlights are the outliers). Starting point:
-no motion, the axis along the optical axis, the rotation from a rotation-only fit; a second
-start from the essential matrix when the two disagree; then LK is run again from where the
-fit says each corner went, and the fit is repeated on those tracks.
+correspondences with Huber weights (folds and highlights are the outliers); the motion part
+of the Jacobian is analytic. Starting point: no motion, the axis along the optical axis,
+the rotation from a rotation-only fit on LK tracks of 150 of the corners (found at quarter
+resolution); if that fit explains few of its tracks, a second start from the essential
+matrix when the two disagree; then LK is run again for every corner from where the fit
+says it went (one pyramid level), and the fit is repeated on those tracks. A frame whose
+quick start is thin (few tracks, or a final fit that explains < 80 % of them) is redone
+from every corner.
 
 Right for: a scope inside a lumen of roughly known, roughly constant radius (colon, a
 phantom tube). Wrong for: a wall close-up (no lumen in view), a flat target, a collapsed
