@@ -268,13 +268,13 @@ class TubePoseEstimator:
         return PoseDelta((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, t_ns)
 
     def _delta(self, p, R_base, r, cost, t_ns) -> PoseDelta:
-        R = R_base @ Rotation.from_rotvec(p[:3]).as_matrix()
+        R = R_base @ cv2.Rodrigues(np.asarray(p[:3], np.float64))[0]
         inl = np.linalg.norm(r.reshape(-1, 2), axis=1) < 2 * self.huber
         self.last_inliers = int(inl.sum())
         self.last_axis = p[6:10].copy()
         quality = min(1.0, self.last_inliers / 80) if math.isfinite(cost) else 0.0
         return PoseDelta(tuple(float(v) for v in p[3:6]),
-                         tuple(float(v) for v in Rotation.from_matrix(R).as_rotvec()), quality, t_ns)
+                         tuple(float(v) for v in cv2.Rodrigues(R)[0].ravel()), quality, t_ns)
 
     def _project(self, p, R_base, b0) -> np.ndarray:
         """Where the fitted motion sends each bearing of the earlier camera, in pixels."""
