@@ -5,6 +5,7 @@ import time
 import uuid
 
 import pytest
+from _poll import poll
 from endolock.drivers import cia402_states as sm
 from endolock.drivers.cia402 import Cia402Driver, scan
 from endolock.drivers.cia402_states import State
@@ -17,13 +18,6 @@ pytestmark = pytest.mark.timeout(20)
 IDS = (1, 2, 3, 4)
 
 
-def poll(cond, timeout_s=2.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.002)
-    return bool(cond())
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ import math
 import time
 
 import pytest
+from _poll import poll
 from endolock.drivers import dxl_protocol as dxl
 from endolock.drivers.dynamixel import DynamixelDriver, scan
 from endolock.hil.dxl_sim import DxlBusSim, DxlFaults
@@ -14,14 +15,6 @@ from endolock.types import DriveFault, MotorSetpoints
 pytestmark = pytest.mark.timeout(20)
 
 
-def poll(cond, timeout_s=2.0):
-    """True as soon as ``cond()`` is; False after ``timeout_s`` (no fixed sleeps)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.002)
-    return bool(cond())
 
 
 @pytest.fixture

@@ -2,11 +2,11 @@
 
 import json
 import threading
-import time
 import urllib.error
 import urllib.request
 
 import pytest
+from _poll import poll
 
 from endolock.api import OperatorAPI
 from endolock.config import default_config
@@ -31,13 +31,9 @@ def _get(base, path):
 
 
 def _until(cond, timeout=30.0):  # generous: CI machines are shared and noisy
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError("not reached in time")
+    value = poll(cond, timeout)
+    assert value, "not reached in time"
+    return value
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ import time
 import cv2
 import numpy as np
 import pytest
+from _poll import poll
 
 from endolock.capture.base import open_source
 from endolock.capture.files import ImageFolderSource, VideoFileSource
@@ -107,11 +108,7 @@ class FakeCapture:
 
 
 def _wait(cond, timeout=2.0):
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError("condition not reached")
-        time.sleep(0.001)
+    assert poll(cond, timeout), "condition not reached"
 
 
 def test_v4l2_requests_format_and_a_single_buffer():
