@@ -97,6 +97,12 @@ class Config:
         for name in ("position_limit_rad", "rate_limit_rad_s"):
             if len(getattr(self.safety, name)) < n:
                 raise ValueError(f"safety.{name}: expected {n} values (drivers.n_motors), got {len(getattr(self.safety, name))}")
+        period_ms = 1000.0 / self.loop.rate_hz
+        watchdog = self.drivers.dynamixel.watchdog_ms
+        if self.drivers.backend == "dynamixel" and watchdog and watchdog < 1.5 * period_ms:
+            # the loop talks to the servos once per cycle: a shorter watchdog stops them between cycles
+            raise ValueError(f"drivers.dynamixel.watchdog_ms = {watchdog}: expected at least 1.5 loop periods "
+                             f"({1.5 * period_ms:.0f} ms at loop.rate_hz = {self.loop.rate_hz:g}), or 0 for off")
         if self.camera.source == "virtual" and self.hil.plant.n_motors != n:
             raise ValueError(f"hil.plant.n_motors = {self.hil.plant.n_motors} but drivers.n_motors = {n}")
 

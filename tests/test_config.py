@@ -32,6 +32,7 @@ def test_embedded_default_loads_and_matches_examples_file():
         ("loop = 3\n", "loop: expected a table, got a whole number"),
         ("[loop\n", "not valid TOML"),
         ("[bogus]\n", "unknown key 'bogus'"),
+        ("[loop]\nrate_hz = 10.0\n[drivers]\nbackend = 'dynamixel'\n", "watchdog_ms = 60: expected at least 1.5 loop periods (150 ms"),
     ],
 )
 def test_bad_values_are_refused_with_one_line_naming_the_key(text, expected):
