@@ -63,7 +63,9 @@ def poll(cond, timeout_s: float) -> bool:
 
 
 def _spawn(kind: str, link: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", SERVICES[kind], link],
+    # -P: never put the working directory first on sys.path, where a source checkout
+    # would shadow the installed package (endolock.drivers lives in drivers/ there)
+    proc = subprocess.Popen([sys.executable, "-P", "-c", SERVICES[kind], link],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     ready, _, _ = select.select([proc.stdout], [], [], 15.0)
     line = proc.stdout.readline() if ready else b""
