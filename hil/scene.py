@@ -4,6 +4,7 @@ by one homography warp per frame (exact ground truth: the target's pixel is a pr
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -104,6 +105,26 @@ def draw_flat_lesion(tex: np.ndarray, centre_px: tuple[float, float], radius_px:
     tex[y0:y1, x0:x1] = np.clip(patch * (1 - 0.8 * inside) + 0.8 * inside * colour, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=4)
+def _texture_and_state(kind: str, size_px: int, seed: int) -> tuple[np.ndarray, dict]:
+    rng = np.random.default_rng(seed)
+    tex = make_texture(kind, size_px, rng)
+    tex.setflags(write=False)
+    return tex, rng.bit_generator.state
+
+
+def _cached_texture(kind: str, size_px: int, seed: int) -> tuple[np.ndarray, np.random.Generator]:
+    """The board texture for (kind, size, seed) and the generator as it stood after making it.
+
+    Making a texture costs ~0.9 s and every scene of the same seed makes the same one, so it is
+    made once; a copy is handed out (the target is drawn into it) with the generator restored,
+    so the result is exactly what an uncached build would give."""
+    tex, state = _texture_and_state(kind, size_px, seed)
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state
+    return tex.copy(), rng
+
+
 class BoardScene:
     """The board lies in the plane z = distance_mm of the world (= straight-tip camera)
     frame, its centre on the optical axis when the board is at rest."""
@@ -118,12 +139,11 @@ class BoardScene:
         texture: str = "mucosa",
         target: str = "polyp",
     ) -> None:
-        rng = np.random.default_rng(seed)
         self.distance_mm = distance_mm
         self.target_mm = target_mm
         self.target_radius_mm = target_radius_mm
         self.size_px = int(size_mm / MM_PER_TEXEL)
-        self.texture = make_texture(texture, self.size_px, rng)
+        self.texture, rng = _cached_texture(texture, self.size_px, seed)
         c = self.size_px / 2
         if target not in TARGETS:
             raise ValueError(f"target {target!r}: expected one of {', '.join(TARGETS)}")
