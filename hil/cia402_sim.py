@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import random
 import struct
 import threading
 import time
@@ -29,7 +28,7 @@ from importlib import resources
 import canopen
 from endolock.drivers import cia402_states as sm
 from endolock.drivers.cia402_states import State
-from endolock.hil.simworld import LockedWorld
+from endolock.hil.simworld import SimulatedBus
 
 EDS_NAME = "cia402_drive.eds"
 
@@ -262,21 +261,16 @@ class DriveSim:
             self.pos += step
 
 
-class Cia402BusSim:
+class Cia402BusSim(SimulatedBus):
     """Drives with the given node IDs on one CAN bus; a thread checks heartbeats and moves."""
+
+    what = "cia402 sim"
 
     def __init__(self, node_ids=(1, 2, 3, 4), interface: str = "virtual", channel: str = "endolock",
                  world=None, counts_per_rev: int = 65536, faults: CanFaults | None = None,
                  tick_s: float = 0.002) -> None:
+        super().__init__(node_ids, world, counts_per_rev, faults or CanFaults(), tick_s)
         self.interface, self.channel = interface, channel
-        self.order = list(node_ids)
-        self.cpr = counts_per_rev
-        self.world = LockedWorld(world) if world is not None else None
-        if self.world is not None and self.world.n_motors != len(self.order):
-            raise ValueError(f"cia402 sim: world has {self.world.n_motors} motors, {len(self.order)} nodes given")
-        self.faults = faults or CanFaults()
-        self.rng = random.Random(self.faults.seed)
-        self.tick_s = tick_s
         self.lock = threading.RLock()
         self.counters = {"syncs": 0, "tpdos": 0, "dropped": 0, "corrupted": 0, "bad_rpdo": 0, "emcy": 0,
                          "heartbeat_faults": 0}
@@ -286,7 +280,6 @@ class Cia402BusSim:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last = time.monotonic()
-        self._world_torque = False
         self._hb_cobs: set[int] = set()
 
     # -- lifetime -----------------------------------------------------------------
@@ -311,12 +304,6 @@ class Cia402BusSim:
         for d in self.drives.values():
             d.node.nmt.stop_heartbeat()
         self.network.disconnect()
-
-    def __enter__(self) -> Cia402BusSim:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     # -- bus callbacks (the network's notifier thread) ------------------------------------
     def resubscribe(self, d: DriveSim, n: int, cob: int) -> None:
@@ -408,21 +395,13 @@ class Cia402BusSim:
 
     # -- motion -----------------------------------------------------------------------
     def _torque_changed(self) -> None:
-        if self.world is None:
-            return
-        on = all(d.powered for d in self.drives.values())
-        if on != self._world_torque:
-            self._world_torque = on
-            self.world.set_torque(on)
-            if on:
-                self._refresh()
-                for d in self.drives.values():
-                    d.target, d.pp_goal = round(d.pos), d.pos
+        if self._world_torque_to(all(d.powered for d in self.drives.values())) and self._world_torque:
+            self._refresh()  # start from where the world's motors are: no jump
+            for d in self.drives.values():
+                d.target, d.pp_goal = round(d.pos), d.pos
 
     def _forward(self) -> None:
-        if self.world is not None and self._world_torque:
-            k = 2 * math.pi / self.cpr
-            self.world.command(tuple(self.drives[i].target_pos() * k for i in self.order))
+        self._world_goals(self.drives[i].target_pos() for i in self.order)
 
     def _refresh(self) -> None:
         if self.world is None:

@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import random
 import select
 import struct
 import threading
@@ -32,7 +31,7 @@ import tty
 from dataclasses import dataclass
 
 from endolock.drivers import dxl_protocol as dxl
-from endolock.hil.simworld import LockedWorld
+from endolock.hil.simworld import SimulatedBus
 
 TABLE_SIZE = 256
 #: speed of a servo without a profile velocity (XM430-W350 at 12 V, no load: ~46 rev/min)
@@ -149,20 +148,15 @@ class ServoSim:
         return 0
 
 
-class DxlBusSim:
+class DxlBusSim(SimulatedBus):
     """Servos with the given IDs behind one pty. ``start()`` serves in a thread."""
+
+    what = "dxl sim"
 
     def __init__(self, ids=(1, 2, 3, 4), world=None, model: int = 1020,
                  counts_per_rev: int = 4096, faults: DxlFaults | None = None, tick_s: float = 0.002) -> None:
+        super().__init__(ids, world, counts_per_rev, faults or DxlFaults(), tick_s)
         self.servos = {i: ServoSim(i, model, counts_per_rev) for i in ids}
-        self.order = list(ids)
-        self.cpr = counts_per_rev
-        self.world = LockedWorld(world) if world is not None else None
-        if self.world is not None and self.world.n_motors != len(self.order):
-            raise ValueError(f"dxl sim: world has {self.world.n_motors} motors, {len(self.order)} servo IDs given")
-        self.faults = faults or DxlFaults()
-        self._rng = random.Random(self.faults.seed)
-        self.tick_s = tick_s
         self.parser = dxl.Parser()
         self.master_fd, self._slave_fd = os.openpty()
         tty.setraw(self._slave_fd)
@@ -170,7 +164,6 @@ class DxlBusSim:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last = time.monotonic()
-        self._world_torque = False
         self.lock = threading.Lock()  # guards the tables against test-side inspection
         self.connected = True
         self.counters = {"instructions": 0, "replies": 0, "dropped": 0, "corrupted": 0, "watchdog_trips": 0}
@@ -186,12 +179,6 @@ class DxlBusSim:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self.disconnect()
-
-    def __enter__(self) -> DxlBusSim:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def disconnect(self) -> None:
         """Pull the cable: both ends of the pty close, the backend sees a hang-up."""
@@ -267,13 +254,13 @@ class DxlBusSim:
         noise = self.faults.encoder_noise_counts
         if self.world is None:
             for s in self.servos.values():
-                s.publish(s.pos, s.vel, self._rng.gauss(0, noise) if noise else 0.0)
+                s.publish(s.pos, s.vel, self.rng.gauss(0, noise) if noise else 0.0)
             return
         pos, vel = self.world.motor_state()
         k = self.cpr / (2 * math.pi)
         for s, p, v in zip(self._ordered(), pos, vel):
             s.pos = p * k
-            s.publish(p * k, v * k, self._rng.gauss(0, noise) if noise else 0.0)
+            s.publish(p * k, v * k, self.rng.gauss(0, noise) if noise else 0.0)
 
     # -- instructions ---------------------------------------------------------------
     def _handle(self, pkt: dxl.Packet) -> None:
@@ -377,33 +364,26 @@ class DxlBusSim:
         return 0
 
     def _torque_changed(self) -> None:
-        if self.world is None:
-            return
-        on = all(s.torque for s in self.servos.values())
-        if on != self._world_torque:
-            self._world_torque = on
-            self.world.set_torque(on)
+        self._world_torque_to(all(s.torque for s in self.servos.values()))
 
     def _forward_goals(self) -> None:
-        if self.world is not None and self._world_torque:
-            k = 2 * math.pi / self.cpr
-            self.world.command(tuple(s.i32(dxl.ADDR_GOAL_POSITION) * k for s in self._ordered()))
+        self._world_goals(s.i32(dxl.ADDR_GOAL_POSITION) for s in self._ordered())
 
     def _reply(self, s: ServoSim, err: int, data: bytes = b"") -> None:
         if s.table[dxl.ADDR_HARDWARE_ERROR]:
             err |= dxl.ERR_ALERT
         pkt = bytearray(dxl.status(s.id, err, data))
         f = self.faults
-        if f.drop_next > 0 or (f.drop_rate and self._rng.random() < f.drop_rate):
+        if f.drop_next > 0 or (f.drop_rate and self.rng.random() < f.drop_rate):
             f.drop_next = max(0, f.drop_next - 1)
             self.counters["dropped"] += 1
             return
-        if f.corrupt_next > 0 or (f.corrupt_rate and self._rng.random() < f.corrupt_rate):
+        if f.corrupt_next > 0 or (f.corrupt_rate and self.rng.random() < f.corrupt_rate):
             f.corrupt_next = max(0, f.corrupt_next - 1)
             pkt[-3] ^= 0x5A  # a data byte (or the error byte): the CRC no longer matches
             self.counters["corrupted"] += 1
-        if f.garbage_rate and self._rng.random() < f.garbage_rate:
-            pkt[:0] = bytes(self._rng.randrange(256) for _ in range(self._rng.randrange(1, 12)))
+        if f.garbage_rate and self.rng.random() < f.garbage_rate:
+            pkt[:0] = bytes(self.rng.randrange(256) for _ in range(self.rng.randrange(1, 12)))
         if f.delay_s:
             time.sleep(f.delay_s)
         self.counters["replies"] += 1

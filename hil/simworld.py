@@ -8,6 +8,8 @@ drives make. The lead's loop takes ``world_lock(scope)`` around its own world ac
 
 from __future__ import annotations
 
+import math
+import random
 import threading
 import weakref
 
@@ -50,3 +52,46 @@ class LockedWorld:
     def set_torque(self, enabled: bool) -> None:
         with self.lock:
             self.world.set_torque(enabled, self.clock.now_ns())
+
+
+class SimulatedBus:
+    """What every simulated drive bus shares: the motors in bus order and their encoder
+    units, the optional world the drives move (under its lock), the injected faults with
+    their own seeded randomness, and a start/stop lifetime.
+
+    Subclasses implement ``start`` / ``stop`` and call ``_world_torque_to(on)`` when the
+    drives' power changes and ``_world_goals(counts)`` when new goals arrive.
+    """
+
+    what = "drives"
+
+    def __init__(self, ids, world, counts_per_rev: int, faults, tick_s: float) -> None:
+        self.order = list(ids)
+        self.cpr = counts_per_rev
+        self.world = LockedWorld(world) if world is not None else None
+        if self.world is not None and self.world.n_motors != len(self.order):
+            raise ValueError(f"{self.what}: world has {self.world.n_motors} motors, {len(self.order)} IDs given")
+        self.faults = faults
+        self.rng = random.Random(faults.seed)
+        self.tick_s = tick_s
+        self._world_torque = False
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _world_torque_to(self, on: bool) -> bool:
+        """Power the world's motors on or off; True when that changed anything."""
+        if self.world is None or on == self._world_torque:
+            return False
+        self._world_torque = on
+        self.world.set_torque(on)
+        return True
+
+    def _world_goals(self, counts) -> None:
+        """Forward goal positions (encoder counts, bus order) to a powered world."""
+        if self.world is not None and self._world_torque:
+            k = 2 * math.pi / self.cpr
+            self.world.command(tuple(c * k for c in counts))
