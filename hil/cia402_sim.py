@@ -277,8 +277,6 @@ class Cia402BusSim(SimulatedBus):
         self.network = canopen.Network()
         self.network.NOTIFIER_CYCLE = 0.05
         self.drives = {i: DriveSim(self, i, counts_per_rev) for i in node_ids}
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._last = time.monotonic()
         self._hb_cobs: set[int] = set()
 
@@ -293,14 +291,11 @@ class Cia402BusSim(SimulatedBus):
         self.network.subscribe(0x000, self._on_nmt)
         for d in self.drives.values():
             d.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message
-        self._thread = threading.Thread(target=self._run, name="cia402-sim", daemon=True)
-        self._thread.start()
+        self._serve_in_thread(self._run, "cia402-sim")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_serving()
         for d in self.drives.values():
             d.node.nmt.stop_heartbeat()
         self.network.disconnect()

@@ -161,8 +161,6 @@ class DxlBusSim(SimulatedBus):
         self.master_fd, self._slave_fd = os.openpty()
         tty.setraw(self._slave_fd)
         self.port = os.ttyname(self._slave_fd)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._last = time.monotonic()
         self.lock = threading.Lock()  # guards the tables against test-side inspection
         self.connected = True
@@ -170,14 +168,11 @@ class DxlBusSim(SimulatedBus):
 
     # -- lifetime -----------------------------------------------------------------
     def start(self) -> DxlBusSim:
-        self._thread = threading.Thread(target=self.serve, name="dxl-sim", daemon=True)
-        self._thread.start()
+        self._serve_in_thread(self.serve, "dxl-sim")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_serving()
         self.disconnect()
 
     def disconnect(self) -> None:

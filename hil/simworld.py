@@ -75,6 +75,17 @@ class SimulatedBus:
         self.rng = random.Random(faults.seed)
         self.tick_s = tick_s
         self._world_torque = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _serve_in_thread(self, target, name: str) -> None:
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._thread.start()
+
+    def _stop_serving(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
 
     def __enter__(self):
         return self.start()
