@@ -56,7 +56,7 @@ def load_calibration(path: str | Path) -> CameraCalibration:
         raise CalibrationError(f"{p}: no such calibration file")
     try:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error:
+    except (cv2.error, SystemError):  # OpenCV's bindings raise either for a file they cannot parse
         raise CalibrationError(f"{p}: not an OpenCV FileStorage YAML/XML file") from None
     try:
         if not fs.isOpened():
