@@ -28,7 +28,7 @@ from importlib import resources
 import canopen
 from endolock.drivers import cia402_states as sm
 from endolock.drivers.cia402_states import State
-from endolock.hil.simworld import SimulatedBus
+from endolock.hil.simworld import SimulatedBus, trapezoid_step
 
 EDS_NAME = "cia402_drive.eds"
 
@@ -248,17 +248,7 @@ class DriveSim:
             vmax, amax = max(1.0, self.raw(0x6081)), max(1.0, self.raw(0x6083))
         else:
             vmax, amax = 50.0 * self.cpr, math.inf  # the drive's own position loop: fast
-        err = self.target_pos() - self.pos
-        want = math.copysign(min(vmax, math.sqrt(2 * amax * abs(err)) if amax < math.inf else vmax), err)
-        dv = want - self.vel
-        if amax < math.inf:
-            dv = max(-amax * dt, min(amax * dt, dv))
-        self.vel += dv
-        step = self.vel * dt
-        if abs(step) >= abs(err):
-            self.pos, self.vel = self.target_pos(), 0.0
-        else:
-            self.pos += step
+        self.pos, self.vel = trapezoid_step(self.pos, self.vel, self.target_pos(), vmax, amax, dt)
 
 
 class Cia402BusSim(SimulatedBus):

@@ -151,6 +151,18 @@ class ColonRenderer:
         self.colour = colour
         self._rng = np.random.default_rng(seed + 7919)
 
+    def _wall_at(self, o, d, t):
+        """Where each ray is after ``t`` mm, relative to the tube: slice z, offset from the
+        centre line (qx, qy), its length and angle, the centre line's slope, and the wall's
+        radius and radial slope there."""
+        px, py, pz = o[0] + t * d[:, 0], o[1] + t * d[:, 1], o[2] + t * d[:, 2]
+        ccx, ccy, dcx, dcy = self.tube.centre(pz)
+        qx, qy = px - ccx, py - ccy
+        r = np.sqrt(qx * qx + qy * qy) + 1e-6
+        theta = np.arctan2(qy, qx)
+        rad, drad = self.tube.radius(pz, theta)
+        return pz, qx, qy, r, theta, dcx, dcy, rad, drad
+
     def render(self, pose: np.ndarray) -> np.ndarray:
         """BGR uint8 image (or gray if ``colour`` is False) seen from camera-to-world ``pose``."""
         g = self.tube.g
@@ -167,21 +179,11 @@ class ColonRenderer:
         t = (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0))) / (2 * a)
         t = np.minimum(t, 400.0)
         for _ in range(NEWTON):  # Newton on the real (bent, folded) wall
-            px, py, pz = o[0] + t * dx, o[1] + t * dy, o[2] + t * dz
-            ccx, ccy, dcx, dcy = self.tube.centre(pz)
-            qx, qy = px - ccx, py - ccy
-            r = np.sqrt(qx * qx + qy * qy) + 1e-6
-            theta = np.arctan2(qy, qx)
-            rad, drad = self.tube.radius(pz, theta)
+            pz, qx, qy, r, theta, dcx, dcy, rad, drad = self._wall_at(o, d, t)
             dr_dt = (qx * (dx - dcx * dz) + qy * (dy - dcy * dz)) / r - drad * dz
             step = (r - rad) / np.maximum(dr_dt, 0.05)
             t = np.clip(t - np.clip(step, -20, 20), 0.5, 400.0)
-        px, py, pz = o[0] + t * dx, o[1] + t * dy, o[2] + t * dz
-        ccx, ccy, dcx, dcy = self.tube.centre(pz)
-        qx, qy = px - ccx, py - ccy
-        r = np.sqrt(qx * qx + qy * qy) + 1e-6
-        theta = np.arctan2(qy, qx)
-        _, drad = self.tube.radius(pz, theta)
+        pz, qx, qy, r, theta, dcx, dcy, _, drad = self._wall_at(o, d, t)
         # inward normal of r - R(z) = 0 (the fold slope makes folds visible by shading)
         nx, ny, nz = -qx / r, -qy / r, drad + (qx * dcx + qy * dcy) / r
         nn = np.sqrt(nx * nx + ny * ny + nz * nz)

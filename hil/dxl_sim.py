@@ -31,7 +31,7 @@ import tty
 from dataclasses import dataclass
 
 from endolock.drivers import dxl_protocol as dxl
-from endolock.hil.simworld import SimulatedBus
+from endolock.hil.simworld import SimulatedBus, trapezoid_step
 
 TABLE_SIZE = 256
 #: speed of a servo without a profile velocity (XM430-W350 at 12 V, no load: ~46 rev/min)
@@ -112,18 +112,8 @@ class ServoSim:
             self.vel = 0.0
             return
         vmax, amax = self.profile_limits()
-        err = self.i32(dxl.ADDR_GOAL_POSITION) - self.pos
-        # the speed from which we can still brake to a stop at the goal
-        want = math.copysign(min(vmax, math.sqrt(2 * amax * abs(err)) if amax < math.inf else vmax), err)
-        dv = want - self.vel
-        if amax < math.inf:
-            dv = max(-amax * dt, min(amax * dt, dv))
-        self.vel += dv
-        step = self.vel * dt
-        if abs(step) >= abs(err):
-            self.pos, self.vel = float(self.i32(dxl.ADDR_GOAL_POSITION)), 0.0
-        else:
-            self.pos += step
+        goal = float(self.i32(dxl.ADDR_GOAL_POSITION))
+        self.pos, self.vel = trapezoid_step(self.pos, self.vel, goal, vmax, amax, dt)
 
     def publish(self, pos_counts: float, vel_counts_s: float, noise: float = 0.0) -> None:
         """Refresh the present-state registers."""

@@ -33,14 +33,22 @@ def mucosa_texture(size_px: int, rng: np.random.Generator) -> np.ndarray:
     return np.clip(tex, 0, 255).astype(np.uint8)
 
 
-def draw_polyp(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float, rng: np.random.Generator) -> None:
-    """A raised, redder, textured dome with a darker rim: distinct from the background."""
+def _patch(tex: np.ndarray, centre_px: tuple[float, float], reach_px: float):
+    """The square of texels within ``reach_px`` of a centre, clipped to the texture:
+    (half side, (x0, x1, y0, y1), xx, yy) with the texel coordinate grids."""
     h, w = tex.shape[:2]
     cx, cy = centre_px
-    r = int(math.ceil(radius_px * 1.3))
+    r = int(math.ceil(reach_px))
     x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
     y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
     yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    return r, (x0, x1, y0, y1), xx, yy
+
+
+def draw_polyp(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float, rng: np.random.Generator) -> None:
+    """A raised, redder, textured dome with a darker rim: distinct from the background."""
+    cx, cy = centre_px
+    r, (x0, x1, y0, y1), xx, yy = _patch(tex, centre_px, radius_px * 1.3)
     d = np.hypot(xx - cx, yy - cy) / radius_px
     inside = np.clip(1.2 - d, 0, 1)
     inside = np.minimum(inside * 5, 1.0)  # soft edge over a fifth of the radius
@@ -88,12 +96,8 @@ def make_texture(kind: str, size_px: int, rng: np.random.Generator) -> np.ndarra
 def draw_flat_lesion(tex: np.ndarray, centre_px: tuple[float, float], radius_px: float,
                      rng: np.random.Generator) -> None:
     """A flat, irregularly bounded, paler and granular patch (a flat adenoma look)."""
-    h, w = tex.shape[:2]
     cx, cy = centre_px
-    r = int(math.ceil(radius_px * 1.4))
-    x0, x1 = max(0, int(cx) - r), min(w, int(cx) + r + 1)
-    y0, y1 = max(0, int(cy) - r), min(h, int(cy) + r + 1)
-    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    r, (x0, x1, y0, y1), xx, yy = _patch(tex, centre_px, radius_px * 1.4)
     ang = np.arctan2(yy - cy, xx - cx)
     wobble = 1.0 + sum(rng.uniform(0.04, 0.1) * np.cos(k * ang + rng.uniform(0, 6.3)) for k in (2, 3, 5))
     d = np.hypot(xx - cx, yy - cy) / (radius_px * wobble)

@@ -106,3 +106,20 @@ class SimulatedBus:
         if self.world is not None and self._world_torque:
             k = 2 * math.pi / self.cpr
             self.world.command(tuple(c * k for c in counts))
+
+
+def trapezoid_step(pos: float, vel: float, goal: float, vmax: float, amax: float,
+                   dt: float) -> tuple[float, float]:
+    """One step of a drive's own motion towards ``goal``: at most ``vmax``, accelerating at
+    most ``amax`` (inf = no limit), never faster than it can still brake to a stop at the
+    goal; lands exactly on the goal instead of overshooting it. Returns (pos, vel)."""
+    err = goal - pos
+    want = math.copysign(min(vmax, math.sqrt(2 * amax * abs(err)) if amax < math.inf else vmax), err)
+    dv = want - vel
+    if amax < math.inf:
+        dv = max(-amax * dt, min(amax * dt, dv))
+    vel += dv
+    step = vel * dt
+    if abs(step) >= abs(err):
+        return goal, 0.0
+    return pos + step, vel
