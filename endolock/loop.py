@@ -10,6 +10,7 @@ safe state, then propagates as ``StageError``.
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -36,7 +37,8 @@ class LoopStats:
     overruns: int = 0
     skipped_deadlines: int = 0
     stopped_by: str = ""
-    late_ns: list[int] = field(default_factory=list)  # how late each cycle started
+    #: how late each of the latest cycles started (bounded: a daemon runs for days)
+    late_ns: deque[int] = field(default_factory=lambda: deque(maxlen=10_000))
 
 
 class Loop:

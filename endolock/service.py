@@ -37,6 +37,7 @@ def build(cfg: Config, *, realtime: bool | None = None, drives: str | None = Non
     stack = contextlib.ExitStack()
     try:
         scope = None
+        cal = _calibration(cfg)  # read once: intrinsics, tracker and pose check share it
         if cfg.camera.source == "virtual":
             from endolock.hil.endoscope import VirtualEndoscope
 
@@ -51,7 +52,7 @@ def build(cfg: Config, *, realtime: bool | None = None, drives: str | None = Non
             cam = cfg.camera
             source = open_source(cam.source, width=cam.width, height=cam.height, fps=cam.fps,
                                  fourcc=cam.fourcc, stall_s=cam.stall_s)
-            focal, width, height = _intrinsics(cfg, source)
+            focal, width, height = _intrinsics(cfg, source, cal)
         stack.callback(source.close)
         source.open()
         driver = _driver(cfg, clock, scope, drives, stack)
@@ -59,10 +60,10 @@ def build(cfg: Config, *, realtime: bool | None = None, drives: str | None = Non
         chain = make_controller(cfg.controller, focal, (width / 2, height / 2))
         safety = SafetyFilter(cfg.safety.position_limit_rad, cfg.safety.rate_limit_rad_s,
                               cfg.safety.stale_frame_s, cfg.safety.lost_target_action)
-        tracker = make_tracker(cfg.vision.tracker, **cfg.vision.tracker_options(), calibration=_calibration(cfg))
+        tracker = make_tracker(cfg.vision.tracker, **cfg.vision.tracker_options(), calibration=cal)
         system = LockSystem(source, tracker, chain, driver, safety, spans, pick_target)
         if cfg.pose.estimator != "off":
-            system.pose_monitor = _pose_monitor(cfg, focal, width, height)
+            system.pose_monitor = _pose_monitor(cfg, cal, focal, width, height)
             system.hold_on_disagreement = cfg.pose.on_disagreement == "hold"
         loop = Loop(clock, cfg.loop.rate_hz, system, spans)
         return Assembly(cfg, clock, loop, system, scope, stack)
@@ -87,23 +88,19 @@ def _driver(cfg: Config, clock: Clock, scope, drives: str | None, stack: context
     return driver
 
 
-def _pose_monitor(cfg: Config, focal: float, width: int, height: int):
-    from endolock.calibration import load_calibration, pinhole
+def _pose_monitor(cfg: Config, cal, focal: float, width: int, height: int):
+    from endolock.calibration import pinhole
     from endolock.motion_check import MotionCheck
     from endolock.pose_monitor import PoseMonitor
     from endolock.vision.pose import make_pose_estimator
 
-    cal = load_calibration(cfg.vision.calibration) if cfg.vision.calibration else pinhole(width, height, focal)
-    estimator = make_pose_estimator(cfg.pose.estimator, cal, lumen_radius_mm=cfg.pose.lumen_radius_mm or None,
+    estimator = make_pose_estimator(cfg.pose.estimator, cal or pinhole(width, height, focal), lumen_radius_mm=cfg.pose.lumen_radius_mm or None,
                                     scale=cfg.pose.scale)
     return PoseMonitor(estimator, cfg.controller.geometry.kinematics(), MotionCheck(cfg.pose.check))
 
 
-def _intrinsics(cfg: Config, source) -> tuple[float, int, int]:
-    if cfg.vision.calibration:
-        from endolock.calibration import load_calibration
-
-        cal = load_calibration(cfg.vision.calibration)
+def _intrinsics(cfg: Config, source, cal) -> tuple[float, int, int]:
+    if cal is not None:
         return cal.fx, cal.width, cal.height
     # Without a calibration, a typical scope's ~100° field of view.
     width, height = source.width or cfg.camera.width, source.height or cfg.camera.height

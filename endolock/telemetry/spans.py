@@ -34,12 +34,6 @@ class Spans:
             del samples[: self.capacity // 2]
         samples.append(duration_ns)
 
-    def names(self) -> list[str]:
-        return list(self._samples)
-
-    def samples_ns(self, name: str) -> list[int]:
-        return list(self._samples.get(name, ()))
-
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}
         for name, samples in self._samples.items():
