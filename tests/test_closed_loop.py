@@ -90,3 +90,11 @@ def test_driver_error_type_is_typed():
     with pytest.raises(DriverError):
         d.read()
     assert dataclasses.is_dataclass(default_config())
+
+
+def test_closing_the_service_disables_the_drives():
+    asm = _assembly()
+    asm.loop.run(cycles=5)
+    assert asm.system.driver.enabled is True
+    asm.close()  # what `endolock run` does on SIGTERM, after the loop's last cycle
+    assert asm.system.driver.enabled is False

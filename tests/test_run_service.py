@@ -1,0 +1,56 @@
+"""`endolock run` as the daemon it is: a real process, stopped by SIGTERM as systemd does."""
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+import pytest
+from _poll import poll
+
+from endolock.telemetry.recorder import read_messages
+
+SIM_TOML = Path(__file__).resolve().parents[1] / "examples" / "sim.toml"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _status(port):
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=2) as r:
+            return json.loads(r.read())
+    except OSError:
+        return None
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_ends_the_service_cleanly_and_keeps_the_recording(tmp_path):
+    if not SIM_TOML.exists():
+        pytest.skip("examples/ not present beside the installed package")
+    port, record = _free_port(), tmp_path / "run.mcap"
+    # -P: the source checkout must not shadow the installed package
+    proc = subprocess.Popen([sys.executable, "-P", "-m", "endolock", "run", "--config", str(SIM_TOML),
+                             "--realtime", "--seconds", "0", "--api-port", str(port), "--record", str(record)],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        running = poll(lambda: (s := _status(port)) and s.get("frames_processed", 0) > 5 and s, 60.0)
+        assert running, "the service never came up"
+        assert running["state"] == "locked"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped by stop" in out
+    cycles = [m for _, _, m in read_messages(record, "/loop/cycle")]  # finished, hence readable
+    assert len(cycles) > 5
+    last_state = [m for _, _, m in read_messages(record, "/drives/state")][-1]
+    assert last_state["fault"] == "none"
